@@ -1,5 +1,5 @@
-"""Tests of the muscles package: the compiled kernel against the NumPy reference solver, on
-random and on recorded search frames, the reserve actuators and the tolerances record."""
+"""Tests of the muscles package: the compiled kernel against the NumPy reference solver, the
+reserve actuators, the KKT sensitivity of the force design, and the recorded search frames."""
 
 from __future__ import annotations
 
@@ -10,10 +10,15 @@ import numpy as np
 import pytest
 import reference_solver
 from test_distribution import GROUPS, leg_problems
+from test_force_design import PAPER_PLAN
 
+import rehabplan as rp
 import rehabplan.distribution as compatibility
+from rehabplan.evaluate import Context, evaluate
+from rehabplan.force_design import force_direction, shear_jacobian, solve_muscles
 from rehabplan.muscles import TOLERANCES, distribute_forces
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
+from rehabplan.settings import Settings
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 import bench_distribution  # noqa: E402
@@ -97,3 +102,53 @@ def test_reserves_extend_the_actuators() -> None:
     np.testing.assert_array_equal(out_min[:, 2:], 0.0)
     np.testing.assert_array_equal(pcsa[2:], RESERVE_AREA_M2_PER_N_M)
     np.testing.assert_array_equal(groups, [0, 0, 1, 2, 3, 4])
+
+
+def test_shear_jacobian_matches_finite_differences(standard_model: rp.LegModel) -> None:
+    """The KKT sensitivity of the knee shear to the robot force agrees with central finite
+    differences of the whole chain (muscles re-solved) on frames whose active set a 1e-3 N
+    probe does not change."""
+    settings = Settings()
+    plan = PAPER_PLAN
+    ev = evaluate(plan, standard_model, settings)
+    analysis = standard_model.analyse(ev.q, ev.qd, ev.qdd, axis=settings.knee.compression_axis)
+    muscles = Context.build(standard_model, settings).muscles
+    rows = np.arange(0, analysis.n_frames, 10)
+    sub = analysis.take(rows)
+    force = np.tile(12.0 * force_direction(plan.force_rz, plan.force_ry), (rows.size, 1))
+    base = solve_muscles(sub, muscles, force)
+    assert base.feasible.all()
+    jac = shear_jacobian(sub, muscles, base)
+
+    def shear(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dist = solve_muscles(sub, muscles, f)
+        knee = sub.knee_load(dist.forces, f)
+        axis = knee.axis
+        tibia = knee.force_N - (knee.force_N @ axis)[:, None] * axis
+        pelvis = np.einsum("nij,nj->ni", sub.tibia_rotation, tibia) * sub.mirror
+        return pelvis, dist.excitation > 0.0
+
+    h = 1e-3
+    active = base.excitation > 0.0
+    numeric = np.zeros_like(jac)
+    same = np.ones(rows.size, dtype=bool)
+    for axis in range(3):
+        step = np.zeros(3)
+        step[axis] = h
+        plus, on_plus = shear(force + step)
+        minus, on_minus = shear(force - step)
+        numeric[:, :, axis] = (plus - minus) / (2 * h)
+        same &= (on_plus == active).all(axis=1) & (on_minus == active).all(axis=1)
+    assert same.sum() >= rows.size // 2
+    scale = np.abs(numeric[same]).max()
+    np.testing.assert_allclose(jac[same], numeric[same], atol=1e-5 * scale)
+    # the muscles' response matters: the Jacobian is not the one with the muscles held
+    held = np.zeros_like(jac)
+    for axis in range(3):
+        step = np.zeros(3)
+        step[axis] = h
+        knee = [sub.knee_load(base.forces, force + sign * step) for sign in (1.0, -1.0)]
+        tibia = [k.force_N - (k.force_N @ k.axis)[:, None] * k.axis for k in knee]
+        pelvis = [np.einsum("nij,nj->ni", sub.tibia_rotation, t) * sub.mirror for t in tibia]
+        held[:, :, axis] = (pelvis[0] - pelvis[1]) / (2 * h)
+    assert np.abs(jac - held).max() > 0.05 * np.abs(held).max()

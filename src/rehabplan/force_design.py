@@ -14,12 +14,13 @@ F_ext,0 (constant in the robot base frame, here the pelvis frame), every frame w
    the frame to the fallback.
 2. **Exact fallback** after ``max_update_steps`` steps, after a rejected eq. 7 step, or when
    F_ext,0 = 0 gives no direction: a Newton step on the whole chain.  The shear's Jacobian
-   with respect to F (torques → muscle forces → reaction) is taken by finite differences
-   (:data:`NEWTON_PROBE_N`), and the minimum-norm ΔF that brings the linearised shear to 0.99 ×
+   with respect to F (torques → muscle forces → reaction) comes from the static optimisation's
+   sensitivity on its active set (:func:`shear_jacobian`, implicit differentiation of the KKT
+   conditions), and the minimum-norm ΔF that brings the linearised shear to 0.99 ×
    target (pseudo-inverse; J has rank 2) is applied, capped at :data:`NEWTON_MAX_STEP_N`; the
    muscles are recomputed and the step repeated.  With the muscles fixed this is the affine
    step ``(1 − target/‖F_τ‖) F_τ``; the muscles' response to F (which can reverse an eq. 7
-   step) is what the finite differences add.
+   step) is what the sensitivity adds.
 3. Frames where neither reaches the target (a rejected Newton step ends the frame's search),
    where the force would exceed the robot's maximum, or where the muscles cannot balance the
    torques are reported infeasible with the smallest shear reached; nothing is clipped.
@@ -105,6 +106,10 @@ class MuscleSolution:
         (N, 7) torque multipliers of the static optimisation
         (:attr:`~rehabplan.muscles.ForceDistribution.multipliers`), the warm start of a
         nearby solve.
+    excitation : numpy.ndarray
+        (N, G) excitation of each group, muscles' then reserves'
+        (:attr:`~rehabplan.muscles.ForceDistribution.excitation`): its active set gives the
+        solution's sensitivity (:func:`shear_jacobian`).
     """
 
     forces: np.ndarray
@@ -112,6 +117,7 @@ class MuscleSolution:
     residual_torque: np.ndarray
     feasible: np.ndarray
     multipliers: np.ndarray
+    excitation: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -222,6 +228,7 @@ def solve_muscles(
         residual_torque=dist.residual_torque,
         feasible=dist.feasible,
         multipliers=dist.multipliers,
+        excitation=dist.excitation,
     )
 
 
@@ -300,11 +307,10 @@ def design_force(
             step[rows] = _newton_step(
                 sub.take(rows),
                 muscles,
-                force[active[rows]],
+                _take_solution(dist, active[rows]),
                 shear[rows],
                 size[rows],
                 target,
-                dist.multipliers[active[rows]],
             )
         trial = force[active] + step
         trial_dist = solve_muscles(sub, muscles, trial, start=dist.multipliers[active])
@@ -346,36 +352,74 @@ def design_force(
     )
 
 
-NEWTON_PROBE_N = 1.0
-"""Finite-difference step of the robot force used to linearise the shear (N)."""
 NEWTON_MAX_STEP_N = 50.0
 """Largest force change of one Newton step (N), to stay where the linearisation holds."""
+SENSITIVITY_REGULARISATION = 1e-10
+"""Relative diagonal added to the reduced KKT matrix of the sensitivity (of its trace), so that
+a DOF no free group serves gets no multiplier change instead of an infinite one."""
+
+
+def shear_jacobian(
+    analysis: MotionAnalysis, muscles: MuscleModel, solution: MuscleSolution
+) -> np.ndarray:
+    """(N, 3, 3) derivative of the knee shear vector (pelvis frame, as ``_shear_vector``) with
+    respect to the robot force (pelvis frame), muscles' response included (N/N).
+
+    The muscle solution's sensitivity comes from implicit differentiation of the static
+    optimisation's KKT conditions on its active set: with the groups strictly inside their
+    bounds free, ``phi_g'(a_g) = b_g . lam`` and ``B a = tau`` give ``da_F = W B_F^T dlam`` and
+    ``(B_F W B_F^T) dlam = dtau``, ``W`` the inverse cost curvatures ``1 / phi_g''(a_g)``; the
+    torques respond to the force as ``dtau/dF = -J^T`` (foot Jacobian).  Exact where the active
+    set does not change (no group at the edge of switching), and free of probe solves.
+    """
+    n, n_dof, m = analysis.moment_arms.shape
+    arms, f_min, f_max, pcsa, groups = muscles.reserves(n_dof).extend(
+        analysis.moment_arms, analysis.f_min, analysis.f_max, muscles.pcsa, muscles.groups
+    )
+    index = np.arange(arms.shape[2]) if groups is None else np.asarray(groups)
+    indicator = (index[:, None] == np.arange(int(index.max()) + 1)[None, :]).astype(float)
+    span = f_max - f_min
+    a = solution.excitation
+    b = np.einsum("nik,kg->nig", arms * span[:, None, :], indicator)
+    curvature = (6.0 * span**2 * (f_min + span * a[:, index]) / pcsa**3) @ indicator
+    free = (a > 0.0) & (a < 1.0) & (curvature > 0.0)
+    weight = np.where(free, 1.0 / np.where(free, curvature, 1.0), 0.0)
+    reduced = np.einsum("nig,ng,njg->nij", b, weight, b)
+    trace = np.trace(reduced, axis1=1, axis2=2)
+    reduced += (SENSITIVITY_REGULARISATION * np.maximum(trace, 1e-300))[:, None, None] * np.eye(
+        n_dof
+    )
+    d_tau = -np.einsum("nij,i->nji", analysis.foot_jacobian, analysis.mirror)  # (n, 7, 3)
+    d_lam = np.linalg.solve(reduced, d_tau)
+    d_a = weight[:, :, None] * np.einsum("nig,nij->ngj", b, d_lam)  # (n, G, 3)
+    d_forces = span[:, :m, None] * d_a[:, index[:m], :]  # (n, m, 3)
+    d_reaction = -np.diag(analysis.mirror)[None] - np.einsum(
+        "nmi,nmj->nij", analysis.knee_pull, d_forces
+    )
+    d_tibia = np.einsum("nji,njk->nik", analysis.tibia_rotation, d_reaction)
+    axis = analysis.compression_axis
+    d_shear = d_tibia - axis[None, :, None] * np.einsum("i,nik->nk", axis, d_tibia)[:, None, :]
+    return analysis.mirror[None, :, None] * np.einsum(
+        "nij,njk->nik", analysis.tibia_rotation, d_shear
+    )
 
 
 def _newton_step(
     sub: MotionAnalysis,
     muscles: MuscleModel,
-    force: np.ndarray,
+    solution: MuscleSolution,
     shear: np.ndarray,
     size: np.ndarray,
     target: float,
-    multipliers: np.ndarray,
 ) -> np.ndarray:
     """Smallest force change that brings the linearised shear to the target, (n, 3) N.
 
-    The shear's Jacobian with respect to the robot force is taken by finite differences of
-    the whole chain (torques → muscle forces → reaction), so the muscles' response is part of
-    it; the minimum-norm solution of J ΔF = Δs uses the pseudo-inverse (J has rank 2).  The
-    three probes are solved in one batch, warm-started from the current ``multipliers``.
+    The shear's Jacobian with respect to the robot force is that of the whole chain (torques →
+    muscle forces → reaction), from the static optimisation's sensitivity
+    (:func:`shear_jacobian`); the minimum-norm solution of J ΔF = Δs uses the pseudo-inverse
+    (J has rank 2).
     """
-    n = force.shape[0]
-    probes = np.repeat(force[None], 3, axis=0)  # (3, n, 3): probe `axis` moves component `axis`
-    probes[np.arange(3), :, np.arange(3)] += NEWTON_PROBE_N
-    probes = probes.reshape(3 * n, 3)
-    stacked = _repeat(sub, 3)
-    dist = solve_muscles(stacked, muscles, probes, start=np.tile(multipliers, (3, 1)))
-    probed = _shear_vector(stacked, stacked.knee_load(dist.forces, probes)).reshape(3, n, 3)
-    jac = np.moveaxis((probed - shear[None]) / NEWTON_PROBE_N, 0, 2)  # (n, 3 shear, 3 force)
+    jac = shear_jacobian(sub, muscles, solution)
     wanted = shear * ((0.99 * target / size) - 1.0)[:, None]
     step = np.einsum("nij,nj->ni", np.linalg.pinv(jac, rcond=1e-6), wanted)
     length = np.linalg.norm(step, axis=1)

@@ -58,6 +58,7 @@ NumPy (and SciPy) around the same kernel; every tolerance and budget is a field 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -629,18 +630,16 @@ def _chunks(n: int) -> list[IndexArray]:
     return [np.arange(start, min(start + _CHUNK, n)) for start in range(0, n, _CHUNK)]
 
 
-def _solve(
+def _first_pass(
     problem: _Problem,
     start: FloatArray | None,
     tol: float,
     max_iter: int,
     least_squares: bool = True,
 ) -> _Result:
-    """All frames: the compiled Newton ascent (cold or warm start, certifying unreachable
-    targets, dropping stalled frames), then :func:`_solve_hard` on what is left, then the
-    per-frame :func:`_last_resort`.  Without ``least_squares``, frames certified unreachable
-    by the first pass are done (infeasible, with the excitations of the proof)."""
-    k = problem.target.shape[0]
+    """The compiled Newton ascent of every frame (cold or warm start, certifying unreachable
+    targets, dropping stalled frames).  Without ``least_squares``, frames certified unreachable
+    are done (infeasible, with the excitations of the proof)."""
     result = _Result.empty(problem)
     if start is None:
         lam = _initial_multipliers(problem)
@@ -655,6 +654,18 @@ def _solve(
     result.done[:] = result.feasible[:] = outcome.status == _CONVERGED
     if not least_squares:
         result.done |= outcome.status == _UNREACHABLE
+    return result
+
+
+FirstPass = Callable[[_Problem, FloatArray | None, float, int, bool], _Result]
+"""The signature of :func:`_first_pass` (a test reference may bring its own)."""
+
+
+def _settle(problem: _Problem, result: _Result, start: FloatArray | None, tol: float) -> _Result:
+    """Finish what a first pass left open (in place): :func:`_solve_hard` on the frames not
+    done (warm-started frames from their multipliers first, then cold), then the per-frame
+    :func:`_last_resort`; a non-finite result raises :class:`~rehabplan.errors.ModelError`."""
+    k = problem.target.shape[0]
     warm = np.zeros(k, dtype=bool) if start is None else np.isfinite(start).all(axis=1)
     for started in (True, False):  # warm-started frames the warm path leaves: cold path
         hard = np.flatnonzero(~result.done & (warm == started) if started else ~result.done)
@@ -684,6 +695,18 @@ def _solve(
             f"(first: {bad[:5].tolist()}); the moment arms or force bounds are degenerate"
         )
     return result
+
+
+def _solve(
+    problem: _Problem,
+    start: FloatArray | None,
+    tol: float,
+    max_iter: int,
+    least_squares: bool = True,
+    first_pass: FirstPass = _first_pass,
+) -> _Result:
+    """All frames: ``first_pass`` (:func:`_first_pass`), then :func:`_settle` on the rest."""
+    return _settle(problem, first_pass(problem, start, tol, max_iter, least_squares), start, tol)
 
 
 # --------------------------------------------------------------------------- last resort
@@ -873,6 +896,7 @@ def _solve_trajectory(
     max_iter: int,
     unit: FloatArray,
     least_squares: bool = True,
+    first_pass: FirstPass = _first_pass,
 ) -> _Result:
     """:func:`_solve` for the frames of motions: the frames every ``TOLERANCES.trajectory_stride`` (and the
     last) first, then the others started from the multipliers interpolated between them
@@ -888,9 +912,14 @@ def _solve_trajectory(
     )
     seeds = seeds[~known[seeds]]
     if seeds.size < 2 or seeds.size == k:
-        return _solve(problem, start, tol, max_iter, least_squares)
+        return _solve(problem, start, tol, max_iter, least_squares, first_pass)
     first = _solve(
-        problem.take(seeds), None if start is None else start[seeds], tol, max_iter, least_squares
+        problem.take(seeds),
+        None if start is None else start[seeds],
+        tol,
+        max_iter,
+        least_squares,
+        first_pass,
     )
     lam = np.full_like(problem.target, np.nan) if start is None else start.copy()
     physical = first.lam * unit[seeds, None]
@@ -902,7 +931,7 @@ def _solve_trajectory(
     fill[seeds] = False
     lam[fill] = guess[fill] / unit[fill, None]
     rest = np.flatnonzero(~np.isin(frames, seeds))
-    second = _solve(problem.take(rest), lam[rest], tol, max_iter, least_squares)
+    second = _solve(problem.take(rest), lam[rest], tol, max_iter, least_squares, first_pass)
     result = _Result.empty(problem)
     for rows, part in ((seeds, first), (rest, second)):
         for f in fields(_Result):
