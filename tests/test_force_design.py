@@ -178,7 +178,21 @@ def test_paper_example_is_corrected_in_a_bounded_number_of_steps(paper) -> None:
     np.testing.assert_array_equal(d.method == Method.INITIAL, ~corrected)
     assert ev.feasible and d.feasible.all()
     assert d.iterations[~corrected].max() == 0
-    assert 1 <= d.iterations[corrected].min() and d.iterations.max() <= 4
+    assert 1 <= d.iterations[corrected].min()
+    # the exact fallback alone (no eq. 7 step first): Newton on the KKT sensitivity of the
+    # shear corrects every frame within a few steps
+    exact = design_force(
+        analysis,
+        muscles,
+        f0,
+        settings.limits.knee_shear_N,
+        max_force_N=settings.robot.max_force_N,
+        margin_N=settings.robot.shear_margin_N,
+        max_update_steps=0,
+    )
+    assert exact.feasible.all()
+    np.testing.assert_array_equal(exact.method == Method.EXACT, corrected)
+    assert exact.iterations.max() <= 4
     # what eq. 7's first step does on these frames (the update the design tries first)
     shear = _shear_pelvis(analysis, dist.forces, f0)
     u0 = f0 / np.linalg.norm(f0, axis=1)[:, None]

@@ -85,7 +85,7 @@ def test_recorded_search_frames_match_the_reference() -> None:
 def test_tolerances_are_one_frozen_record() -> None:
     with pytest.raises(AttributeError):
         TOLERANCES.tol = 1e-6  # type: ignore[misc]
-    assert len(TOLERANCES.kernel_parameters()) == 9
+    assert len(TOLERANCES.kernel_parameters()) == 11
 
 
 def test_reserves_extend_the_actuators() -> None:

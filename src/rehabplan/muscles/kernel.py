@@ -112,10 +112,20 @@ def _cholesky_solve(matrix, rhs, out):
 
 
 @_compiled
-def _weights(quad, lin, lower, upper, a, weight):
-    """``da_g / dc_g``: ``1 / phi_g''(a_g)`` strictly inside the bounds, zero at a bound."""
+def _weights(quad, lin, lower, upper, a, weight, floor):
+    """``da_g / dc_g``: ``1 / phi_g''(a_g)`` strictly inside the bounds, zero at a bound, with
+    the curvature taken at ``max(a_g, floor)``.
+
+    A group just switching on has ``phi_g'' -> lin_g``, zero for a group without passive
+    force, so its weight (the slope of its square-root response) is unbounded and the Newton
+    direction barely moves its drive: the ascent then creeps along the response in many short
+    steps.  The floor (:func:`_newton_frame` ties it to the residual, so that it vanishes at
+    the solution) bounds the weight far from the solution and leaves the final Newton steps
+    exact.
+    """
     for g in range(a.shape[0]):
-        weight[g] = 1.0 / (2.0 * quad[g] * a[g] + lin[g]) if lower[g] < a[g] < upper[g] else 0.0
+        inside = lower[g] < a[g] < upper[g]
+        weight[g] = 1.0 / (2.0 * quad[g] * max(a[g], floor) + lin[g]) if inside else 0.0
 
 
 @_compiled
@@ -320,6 +330,7 @@ def _newton_frame(
     (G + 1, n (n+1) / 2) are scratch space.
     Returns (iterations, status)."""
     curvature, finish, finish_kkt, noise_factor = params[2], params[5], params[6], params[8]
+    kink, kink_cap = params[9], params[10]
     n, groups = gen.shape
     gradient, d, trial_lam, trial_gradient = work_n[0], work_n[1], work_n[2], work_n[3]
     drive, a, weight, trial_drive, trial_a, change = (
@@ -350,7 +361,7 @@ def _newton_frame(
                 break
         if it == max_iter:
             break
-        _weights(quad, lin, lower, upper, a, weight)
+        _weights(quad, lin, lower, upper, a, weight, min(kink * norm, kink_cap))
         _direction(
             outer[:groups], weight, gradient, norm, mu_value, penalised, params, gram,
             outer[groups], d,

@@ -48,6 +48,11 @@ class SolverTolerances:
     finish_kkt : float
         Largest stationarity error of the primal finish, relative to the frame's largest drive
         and marginal cost.
+    kink, kink_cap : float
+        Newton direction: a free group's curvature is taken at an excitation of at least
+        ``min(kink |g|, kink_cap)`` (``g`` the torque residual), so that a group whose
+        square-root response is just switching on does not freeze its drive far from the
+        solution; exact at the solution.
     surrogate_damping : float
         Relative diagonal regularisation of the quadratic surrogate giving the cold start.
     certificate_noise : float
@@ -100,6 +105,8 @@ class SolverTolerances:
     line_iter: int = 20
     finish: float = 1e-6
     finish_kkt: float = 1e-13
+    kink: float = 0.1
+    kink_cap: float = 0.2
     surrogate_damping: float = 1e-9
     certificate_noise: float = 1e-14
     stage_tol: float = 1e-6
@@ -123,10 +130,10 @@ class SolverTolerances:
 
     def kernel_parameters(
         self,
-    ) -> tuple[float, float, float, float, float, float, float, float, float]:
+    ) -> tuple[float, float, float, float, float, float, float, float, float, float, float]:
         """The fields the compiled Newton kernel reads, in its order (all as floats): lm_factor,
         damping_floor, curvature, max_step, line_iter, finish, finish_kkt, surrogate_damping,
-        certificate_noise."""
+        certificate_noise, kink, kink_cap."""
         return (
             self.lm_factor,
             self.damping_floor,
@@ -137,6 +144,8 @@ class SolverTolerances:
             self.finish_kkt,
             self.surrogate_damping,
             self.certificate_noise,
+            self.kink,
+            self.kink_cap,
         )
 
 
