@@ -4,7 +4,7 @@
 rule, no generation cap beyond the settings' 200) for seeds 0-4, single thread, warm Numba disk
 cache; the cold start (a fresh process compiling the kernel into an empty cache, then one
 loading it) is timed separately.  Baseline in the same run: seed 1 with the pre-kernel NumPy
-solver (``tests/reference_solver.py``) in the same pipeline.  Writes
+first pass (``tests/reference_solver.py``) in the same pipeline.  Writes
 ``benchmarks/results/design_time.md``.  ``--seeds N`` runs seeds 0..N-1.
 """
 

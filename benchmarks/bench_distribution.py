@@ -10,7 +10,8 @@ cold as one batch (no warm start, no trajectory flag):
   the reserve actuators, torques and Hill bounds, in random order), many of them driven to the
   edge of feasibility by the force design.
 
-Baseline in the same run: the pre-kernel vectorised NumPy solver (``tests/reference_solver.py``).
+Baseline in the same run: the pre-kernel vectorised NumPy first pass (``tests/reference_solver.py``;
+its hard frames go through the package's own hard-frame path).
 Independent references on a 300-frame sample of each: SciPy SLSQP (``ftol`` 1e-15) for the
 criterion where it converges, and SciPy BVLS (``lsq_linear``) for the feasibility verdict (a
 frame is reachable when the least-squares residual is within 1e-8 of its torque scale).  The
@@ -292,7 +293,8 @@ def markdown(rows: dict[str, dict[str, float]], cold: dict[str, tuple[float, flo
         f"groups), {N_FRAMES} per batch. Recorded: frames from a design search of the standard "
         "adult (27 muscles in 19 groups plus reserve actuators, random order; "
         "`scripts/record_search_frames.py`). Baseline in the same run: the pre-kernel NumPy "
-        f"solver (`tests/reference_solver.py`). SLSQP (ftol 1e-15) on the first {N_REFERENCE} "
+        "first pass (`tests/reference_solver.py`; hard frames by the package's path). "
+        f"SLSQP (ftol 1e-15) on the first {N_REFERENCE} "
         "frames of each batch, where it converges; feasibility verdicts checked against BVLS "
         "(least-squares residual within 1e-8 of the torque scale) on the same frames. "
         "Objective difference: (ours - SLSQP) / SLSQP. The machine is shared (2 cores, other "

@@ -84,7 +84,7 @@ def main() -> str:
         model, coarse, least_squares=False
     )  # what the design search runs
     search_batch = best_of(lambda: evaluate_plans(plans, model, coarse, context=search_context))
-    # baseline in the same run: the pre-kernel vectorised NumPy solver in the same pipeline
+    # baseline in the same run: the pre-kernel vectorised NumPy first pass in the same pipeline
     kernel_solver = force_design.distribute_forces
     force_design.distribute_forces = reference_solver.distribute_forces
     try:
@@ -106,7 +106,7 @@ def main() -> str:
         f"| batch, plans with physics only | | {passed / batch:.1f} |",
         f"| batch of 100 on the search grid ({coarse.exercise.samples_per_cycle} samples) | {coarse_batch:.2f} s | {100 / coarse_batch:.1f} |",
         f"| same, as the search runs it (infeasible frames stop at their proof) | {search_batch:.2f} s | {100 / search_batch:.1f} |",
-        f"| baseline: the search's case with the pre-kernel NumPy solver (`tests/reference_solver.py`) | {baseline_batch:.2f} s | {100 / baseline_batch:.1f} |",
+        f"| baseline: the search's case with the pre-kernel NumPy first pass (`tests/reference_solver.py`) | {baseline_batch:.2f} s | {100 / baseline_batch:.1f} |",
         "",
         "Static optimisation on the compiled kernel (`rehabplan.muscles`), warm disk cache. The machine "
         "is shared by several jobs (2 cores): times are CPU seconds of the process (`time.process_time`), "

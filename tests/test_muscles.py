@@ -4,6 +4,7 @@ reserve actuators, the KKT sensitivity of the force design, and the recorded sea
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ import rehabplan as rp
 import rehabplan.distribution as compatibility
 from rehabplan.evaluate import Context, evaluate
 from rehabplan.force_design import force_direction, shear_jacobian, solve_muscles
-from rehabplan.muscles import TOLERANCES, distribute_forces
+from rehabplan.muscles import TOLERANCES, distribute_forces, distribution
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
 from rehabplan.settings import Settings
 
@@ -80,6 +81,29 @@ def test_recorded_search_frames_match_the_reference() -> None:
     np.testing.assert_allclose(ours.objective[both], ref.objective[both], rtol=1e-9)
     tau_scale = np.abs(torques).max(axis=1)
     assert (np.abs(ours.residual_torque[both]).max(axis=1) <= 1e-9 * tau_scale[both] + 1e-9).all()
+
+
+@pytest.mark.skipif(not SEARCH_FRAMES.exists(), reason="recorded frames not present")
+def test_curvature_floor_changes_the_path_not_the_solution(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The Newton direction's curvature floor at a switching group (``kink``) only steers the
+    ascent: with it off (exact Newton directions throughout) the recorded search frames get the
+    same verdicts and the same optimum."""
+    arms, torques, pcsa, f_min, f_max, groups = load_search_frames(1000)
+    ours = distribute_forces(arms, torques, pcsa, f_min, f_max, groups=groups)
+    exact = replace(TOLERANCES, kink=0.0, kink_cap=0.0).kernel_parameters()
+    monkeypatch.setattr(distribution, "_PARAMETERS", exact)
+    plain = distribute_forces(arms, torques, pcsa, f_min, f_max, groups=groups)
+    np.testing.assert_array_equal(ours.feasible, plain.feasible)
+    assert 0 < ours.feasible.sum() < ours.feasible.size  # both kinds of frame are present
+    both = ours.feasible
+    np.testing.assert_allclose(ours.objective[both], plain.objective[both], rtol=1e-9)
+    np.testing.assert_allclose(
+        np.linalg.norm(ours.residual_torque, axis=1),
+        np.linalg.norm(plain.residual_torque, axis=1),
+        atol=1e-7,
+    )
 
 
 def test_tolerances_are_one_frozen_record() -> None:
