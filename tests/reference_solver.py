@@ -166,11 +166,11 @@ def _weights(problem: _Problem, a: FloatArray) -> FloatArray:
 
 
 def _direction(
-    problem: _Problem, gen_t: FloatArray, point: _Point, weight: FloatArray, mu: FloatArray | None
+    problem: _Problem, gen_t: FloatArray, point: _Point, weight: FloatArray
 ) -> FloatArray:
     """Levenberg-Marquardt regularised Newton direction (an ascent direction) at ``point``.
 
-    The dual Hessian is ``-(sum_g w_g b_g b_g^T + mu I)`` with the group weights ``w_g``.  The
+    The dual Hessian is ``-sum_g w_g b_g b_g^T`` with the group weights ``w_g``.  The
     regularisation ``_LM_FACTOR min(1, |g|) |g|`` (``g`` the gradient) keeps the system definite
     when fewer than n groups are inside or a DOF has no actuator and vanishes quadratically at the
     solution; ``1e-12`` of the mean diagonal plus ``_DAMPING_FLOOR`` stop rounding-level
@@ -180,19 +180,14 @@ def _direction(
     n = gram.shape[0]
     diagonal = np.arange(n)
     norm = point.norm
-    if mu is None:
-        shift = _LM_FACTOR * norm * np.minimum(norm, 1.0) + _DAMPING_FLOOR
-        shift = shift + 1e-12 * gram[diagonal, diagonal].mean(axis=0)
-    else:  # strongly concave already: no Levenberg-Marquardt term
-        shift = mu
+    shift = _LM_FACTOR * norm * np.minimum(norm, 1.0) + _DAMPING_FLOOR
+    shift = shift + 1e-12 * gram[diagonal, diagonal].mean(axis=0)
     gram = gram.copy()
     gram[diagonal, diagonal] += shift
     return _cholesky_solve(gram, point.gradient.T).T
 
 
-def _line_search(
-    problem: _Problem, point: _Point, direction: FloatArray, trial: _Point, mu: FloatArray | None
-) -> _Point:
+def _line_search(problem: _Problem, point: _Point, direction: FloatArray, trial: _Point) -> _Point:
     """Exact line search along ``direction`` where the full step is not good enough (in place
     on ``trial``, which holds the full step).
 
@@ -218,10 +213,6 @@ def _line_search(
     ]
     change = np.matmul(d[:, None, :], problem.gen[bad])[:, 0, :]
     offset = np.einsum("ni,ni->n", d, problem.target[bad])
-    quadratic = np.zeros(bad.size)
-    if mu is not None:
-        offset -= mu[bad] * np.einsum("ni,ni->n", d, point.lam[bad])
-        quadratic = mu[bad] * np.einsum("ni,ni->n", d, d)
     wanted = _CURVATURE * slope[bad]
 
     def curvature(arrays: list[FloatArray], a: FloatArray, rows: IndexArray) -> FloatArray:
@@ -229,12 +220,12 @@ def _line_search(
         inside = (a > lower) & (a < upper)
         weight = np.zeros_like(a)
         np.divide(1.0, 2.0 * quad * a + lin, out=weight, where=inside)
-        return -np.einsum("ng,ng->n", change[rows] ** 2, weight) - quadratic[rows]
+        return -np.einsum("ng,ng->n", change[rows] ** 2, weight)
 
     def slope_at(rows: IndexArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
         arrays = coefficients if rows.size == bad.size else [x[rows] for x in coefficients]
         a = _response(*arrays, drive[rows] + s[:, None] * change[rows])
-        value = offset[rows] - np.einsum("ng,ng->n", change[rows], a) - s * quadratic[rows]
+        value = offset[rows] - np.einsum("ng,ng->n", change[rows], a)
         return value, curvature(arrays, a, rows)
 
     everything = np.arange(bad.size)
@@ -281,9 +272,7 @@ def _line_search(
         f_high[todo] = np.where(right, np.where(side[todo] > 0, 0.5 * fhi, fhi), value)
         side[todo] = np.where(right, 1.0, -1.0)
         todo = todo[~good & ~capped]
-    moved = _point(
-        problem.take(bad), point.lam[bad] + step[:, None] * d, None if mu is None else mu[bad]
-    )
+    moved = _point(problem.take(bad), point.lam[bad] + step[:, None] * d, None)
     trial.put(bad, moved)
     return trial
 
@@ -295,7 +284,6 @@ def _finish(
     weight: FloatArray,
     rows: IndexArray,
     tol: float,
-    mu: FloatArray | None,
 ) -> tuple[IndexArray, FloatArray]:
     """Primal finish on frames ``rows`` near the solution: the excitations of the groups inside
     move along the linearised response, ``a + w (B^T d)``, instead of being recomputed from the
@@ -312,11 +300,8 @@ def _finish(
     d = direction[rows]
     change = weight[rows] * np.matmul(d[:, None, :], sub.gen)[:, 0, :]
     a = point.excitation[rows] + change
-    lam = point.lam[rows] + d
     inside = np.all((a >= sub.lower) & (a <= sub.upper), axis=1)
     residual = sub.target - np.matmul(sub.gen, a[:, :, None])[:, :, 0]
-    if mu is not None:
-        residual -= mu[rows, None] * lam
     balanced = np.abs(residual).max(axis=1) <= tol + sub.rounding
     error = (sub.quad * change**2).max(axis=1)
     scale = np.abs(point.drive[rows]).max(axis=1) + np.abs(_marginal(sub, a)).max(axis=1)
@@ -325,34 +310,24 @@ def _finish(
     return ok, a[ok]
 
 
-def _newton(
-    problem: _Problem,
-    lam: FloatArray,
-    tol: float,
-    max_iter: int,
-    *,
-    mu: FloatArray | None = None,
-    certify: bool = False,
-    stall: int | None = None,
-) -> _Outcome:
-    """Newton ascent of the dual on a batch of frames at once.
+def _newton(problem: _Problem, lam: FloatArray, tol: float, max_iter: int) -> _Outcome:
+    """The first pass's Newton ascent, all frames of the batch iterated together.
 
     Every iteration: a regularised Newton direction, the full step or an exact line search,
-    and, near the solution, the primal finish.  ``mu`` penalises the multipliers (a strongly
-    concave dual, see :func:`_continuation`).  With ``certify``, frames whose multipliers prove
-    the target unreachable by more than ``10 tol`` (see :func:`_certificate`) stop as
-    ``_UNREACHABLE``; with ``stall``, frames whose residual has not halved in that many
-    iterations stop as ``_OPEN``.  Converged frames are frozen and, once they are a tenth of the
-    working set, dropped from it.
+    and, near the solution, the primal finish.  Frames whose multipliers prove the target
+    unreachable by more than ``10 tol`` (:func:`~rehabplan.muscles.distribution._certificate`)
+    stop as ``_UNREACHABLE``, frames whose residual has not halved in ``_STALL`` iterations as
+    ``_OPEN``.  Converged frames are frozen and, once they are a tenth of the working set,
+    dropped from it.
     """
     k = lam.shape[0]
     out = _Outcome(
         np.zeros_like(problem.lower), lam.copy(), np.zeros(k, np.int64), np.full(k, _OPEN, np.int8)
     )
     rows = np.arange(k)
-    sub, pen = problem, mu
+    sub = problem
     gen_t = np.ascontiguousarray(problem.gen.transpose(0, 2, 1))
-    point = _point(sub, lam.copy(), pen)
+    point = _point(sub, lam.copy(), None)
     live = np.ones(k, dtype=bool)
     best = point.norm.copy()
     since = np.zeros(k, dtype=np.int64)
@@ -360,16 +335,12 @@ def _newton(
     for _ in range(max_iter + 1):
         done = live & (point.norm <= tol + sub.rounding)
         out.status[rows[done]] = _CONVERGED
-        finished = done
-        if certify:
-            proof = live & ~done & (_certificate(sub, point) > threshold)
-            out.status[rows[proof]] = _UNREACHABLE
-            finished = finished | proof
-        if stall is not None:
-            improved = point.norm < 0.5 * best
-            best = np.where(improved, point.norm, best)
-            since = np.where(improved, 0, since + 1)
-            finished = finished | (live & (since > stall))
+        proof = live & ~done & (_certificate(sub, point) > threshold)
+        out.status[rows[proof]] = _UNREACHABLE
+        improved = point.norm < 0.5 * best
+        best = np.where(improved, point.norm, best)
+        since = np.where(improved, 0, since + 1)
+        finished = done | proof | (live & (since > _STALL))
         if finished.any():
             out.excitation[rows[finished]] = point.excitation[finished]
             out.lam[rows[finished]] = point.lam[finished]
@@ -380,15 +351,14 @@ def _newton(
             keep = np.flatnonzero(live)
             rows, sub, point = rows[keep], sub.take(keep), point.take(keep)
             gen_t, best, since, live = gen_t[keep], best[keep], since[keep], live[keep]
-            pen = None if pen is None else pen[keep]
         if _ == max_iter:
             break
         weight = _weights(sub, point.excitation)
-        direction = _direction(sub, gen_t, point, weight, pen)
+        direction = _direction(sub, gen_t, point, weight)
         direction[~live] = 0.0
         near = np.flatnonzero(live & (point.norm <= _FINISH))
         if near.size:
-            ok, a = _finish(sub, point, direction, weight, near, tol, pen)
+            ok, a = _finish(sub, point, direction, weight, near, tol)
             hit = near[ok]
             out.excitation[rows[hit]] = a
             out.lam[rows[hit]] = point.lam[hit] + direction[hit]
@@ -396,8 +366,8 @@ def _newton(
             out.iterations[rows[hit]] += 1
             live[hit] = False
             direction[hit] = 0.0
-        trial = _point(sub, point.lam + direction, pen)
-        point = _line_search(sub, point, direction, trial, pen)
+        trial = _point(sub, point.lam + direction, None)
+        point = _line_search(sub, point, direction, trial)
         out.iterations[rows[live]] += 1
     if live.any():
         out.excitation[rows[live]] = point.excitation[live]
@@ -448,7 +418,7 @@ def _first_pass(
             cold = np.flatnonzero(~np.isfinite(lam).all(axis=1))
             if cold.size:
                 lam[cold] = _initial_multipliers(sub.take(cold))
-        outcome = _newton(sub, lam, tol, max_iter, certify=True, stall=_STALL)
+        outcome = _newton(sub, lam, tol, max_iter)
         result.excitation[rows], result.lam[rows] = outcome.excitation, outcome.lam
         result.iterations[rows] = outcome.iterations
         result.done[rows] = result.feasible[rows] = outcome.status == _CONVERGED
