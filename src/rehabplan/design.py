@@ -27,7 +27,13 @@ import numpy as np
 
 from rehabplan.config import Patient
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
-from rehabplan.evaluate import Context, Evaluation, evaluate_conventional, evaluate_plans
+from rehabplan.evaluate import (
+    Context,
+    Evaluation,
+    Rejection,
+    evaluate_conventional,
+    evaluate_plans,
+)
 from rehabplan.model.leg import LegModel, build_model
 from rehabplan.plan import Plan, PlanSpace, plan_space
 from rehabplan.program import Program
@@ -47,6 +53,7 @@ from rehabplan.search import (
 from rehabplan.search.polish import CompassPolish, polish
 from rehabplan.search.termination import PaperStall
 from rehabplan.settings import Settings
+from rehabplan.uncertainty.robust import Scenarios
 
 FINALISTS = 8
 """Best densely feasible plans of the search kept for the program's choice."""
@@ -118,6 +125,8 @@ class DesignProblem:
     context: Context
     dense_settings: Settings
     dense_context: Context
+    robust: Scenarios | None = None
+    """Sampled models whose shear constraint is added to the nominal one (``[robust]``)."""
     finalists: Finalists = field(default_factory=Finalists, compare=False)
 
     @property
@@ -141,7 +150,7 @@ class DesignProblem:
             self.space.plans(x), self.model, self.settings, context=self.context
         )
         fitness = np.array([r.indices.E if isinstance(r, Evaluation) else 0.0 for r in results])
-        violation = np.array([r.violation for r in results])
+        violation = np.array([r.violation for r in results]) + self._robust(results)
         x = np.asarray(x, dtype=float)
         rows = np.flatnonzero((violation == 0.0) & (fitness > self.finalists.threshold))
         if rows.size:
@@ -153,16 +162,21 @@ class DesignProblem:
                 context=self.dense_context,
             )
             fitness[rows] = [r.indices.E if isinstance(r, Evaluation) else 0.0 for r in dense]
-            violation[rows] = [r.violation for r in dense]
+            violation[rows] = np.array([r.violation for r in dense]) + self._robust(dense)
             ok = violation[rows] == 0.0
             self.finalists.offer(x[rows[ok]], fitness[rows[ok]], coarse[ok])
         return Evaluated(fitness=fitness, violation=violation)
 
+    def _robust(self, results: list[Evaluation | Rejection]) -> np.ndarray:
+        """Robust violation of each result (zeros without ``[robust]`` scenarios)."""
+        return np.zeros(len(results)) if self.robust is None else self.robust.violation(results)
 
-def design_problem(model: LegModel, settings: Settings) -> DesignProblem:
+
+def design_problem(model: LegModel, settings: Settings, seed: int = 0) -> DesignProblem:
     """The search problem for this model and these settings: sampled at the search grid, its
     finalists checked on the program's grid, both stopping the static optimisation of a frame
-    at the proof that it is infeasible (the program is re-evaluated exactly)."""
+    at the proof that it is infeasible (the program is re-evaluated exactly); with ``[robust]``
+    scenarios, drawn from ``seed``, the plans are also played on the sampled models."""
     exercise = settings.exercise.model_copy(
         update={"samples_per_cycle": settings.exercise.search_samples_per_cycle}
     )
@@ -174,6 +188,7 @@ def design_problem(model: LegModel, settings: Settings) -> DesignProblem:
         Context.build(model, coarse, least_squares=False),
         settings,
         Context.build(model, settings, least_squares=False),
+        Scenarios.build(model, settings, seed, least_squares=False),
     )
 
 
@@ -206,14 +221,19 @@ def _densely_feasible(
     problem: DesignProblem, result: SearchResult, model: LegModel, settings: Settings
 ) -> tuple[Evaluation, list[dict[str, object]]]:
     """The best finalist feasible on the dense grid (the search's best plan when none was
-    feasible on the coarse grid), and each finalist's E on both grids;
-    :class:`InfeasibleError` when none is feasible densely."""
+    feasible on the coarse grid), and on the robust scenarios if any, and each finalist's E on
+    both grids; :class:`InfeasibleError` when none is feasible densely."""
     if len(problem.finalists.x):
         finalists, coarse = problem.finalists.x, problem.finalists.coarse_fitness
     else:
         finalists, coarse = np.asarray(result.x)[None, :], [result.fitness]
     evaluations = evaluate_plans(problem.space.plans(finalists), model, settings)
-    feasible = [e for e in evaluations if isinstance(e, Evaluation) and e.feasible]
+    robust_ok = problem._robust(evaluations) == 0.0
+    feasible = [
+        e
+        for e, ok in zip(evaluations, robust_ok, strict=True)
+        if isinstance(e, Evaluation) and e.feasible and ok
+    ]
     if feasible:
         grids: list[dict[str, object]] = [
             {
@@ -227,6 +247,18 @@ def _densely_feasible(
     detail = ", ".join(
         f"{k} (margin {v:.4g})" for k, v in evaluations[0].failed_constraints().items()
     )
+    if problem.robust is not None and not robust_ok[0]:
+        robust = problem.robust
+        detail = ", ".join(
+            filter(
+                None,
+                [
+                    detail,
+                    f"knee shear on fewer than {robust.required} of the "
+                    f"{len(robust.contexts)} robust scenarios",
+                ],
+            )
+        )
     raise InfeasibleError(
         f"no plan satisfies every constraint after {result.evaluations} evaluations "
         f"({result.termination_reason}); none of the {len(finalists)} best plans found is feasible "
@@ -242,13 +274,17 @@ def _plan_of(evaluation: Evaluation) -> Plan:
 
 
 def _polished(
-    start: Evaluation, space: PlanSpace, model: LegModel, settings: Settings
+    start: Evaluation,
+    space: PlanSpace,
+    model: LegModel,
+    settings: Settings,
+    robust: Scenarios | None = None,
 ) -> tuple[Evaluation, dict[str, object]]:
     """Compass-search polish of the program's plan on the program's own grid, and its record
     (E before and after, evaluations, whether the step converged, the accepted moves)."""
     cm = settings.cmaes
     context = Context.build(model, settings, least_squares=False)
-    dense = DesignProblem(model, settings, space, context, settings, context)
+    dense = DesignProblem(model, settings, space, context, settings, context, robust)
     result = polish(
         dense,
         space.vector(_plan_of(start)),
@@ -266,6 +302,8 @@ def _polished(
         return start, record
     (polished,) = evaluate_plans(space.plans(result.x[None, :]), model, settings)
     if not (isinstance(polished, Evaluation) and polished.feasible):  # not expected: guard
+        return start, record
+    if robust is not None and robust.violation([polished])[0] > 0.0:  # not expected: guard
         return start, record
     return polished, record
 
@@ -401,7 +439,7 @@ def design(
             f"optimizer: expected one of {[o.value for o in Optimizer]}, got {optimizer!r}"
         ) from None
     model = build_model(patient)
-    problem = design_problem(model, settings)
+    problem = design_problem(model, settings, seed)
     algorithm, termination = _algorithm(optimizer, settings)
     result: SearchResult = search(
         problem, algorithm, seed=seed, termination=termination, callback=callback
@@ -409,8 +447,13 @@ def design(
     evaluation, finalists = _densely_feasible(problem, result, model, settings)
     evidence = search_evidence(result, finalists)
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
-        evaluation, evidence["polish"] = _polished(evaluation, problem.space, model, settings)
+        evaluation, evidence["polish"] = _polished(
+            evaluation, problem.space, model, settings, problem.robust
+        )
         evidence["convergence"] = convergence(evidence)
+    scenarios = Scenarios.build(model, settings, seed)
+    if scenarios is not None:
+        evidence["robust"] = scenarios.record(evaluation)
     return Program.create(
         patient=patient,
         settings=settings,

@@ -301,6 +301,23 @@ class UncertaintySettings(Record):
     """Morris trajectories r of the sensitivity analysis (r · (groups + 1) model evaluations)."""
 
 
+class RobustSettings(Record):
+    """Robust design (:mod:`rehabplan.uncertainty.robust`): the knee-shear constraint held on
+    sampled patient models drawn from the ``[uncertainty]`` spreads."""
+
+    scenarios: int = Field(0, ge=0, le=1000)
+    """Sampled models K every feasible plan is also played on (0: nominal design only)."""
+    quantile: Finite | None = Field(None, gt=0.0, lt=1.0)
+    """Share of the K scenarios that must keep the limits, ``ceil(quantile · K)`` of them, in
+    (0, 1); unset: all K."""
+
+    @model_validator(mode="after")
+    def _quantile_needs_scenarios(self) -> RobustSettings:
+        if self.quantile is not None and self.scenarios == 0:
+            raise ValueError("quantile needs scenarios ≥ 1")
+        return self
+
+
 class Settings(Record):
     """Every setting of a design run."""
 
@@ -315,6 +332,7 @@ class Settings(Record):
     cmaes: CMAESSettings = CMAESSettings()
     conventional: ConventionalSettings = ConventionalSettings()
     uncertainty: UncertaintySettings = UncertaintySettings()
+    robust: RobustSettings = RobustSettings()
 
     @model_validator(mode="after")
     def _reserves_not_exercised(self) -> Settings:

@@ -1,0 +1,186 @@
+"""Robust design: the search's knee-shear constraint held on sampled patient models.
+
+With ``[robust] scenarios = K`` every plan the nominal evaluation finds feasible is played, motion
+and designed robot force unchanged, on K sampled models (:mod:`rehabplan.uncertainty.sampling`,
+stream 1 of the design's seed: common to all plans, and independent of the certificate's stream
+0).  On each scenario the static optimisation is solved again under the plan's force; the
+scenario's violation sums the normalised excess of its peak knee shear over the limit, of its
+unbalanced torque and of its reserve torques (the units of
+:func:`rehabplan.evaluate.evaluate_plans`).  A scenario the muscles cannot balance therefore
+counts against the plan, as it does in the certificate.  The plan's robust violation is the
+:attr:`Scenarios.required`-th smallest scenario violation: zero when at least
+``ceil(quantile · K)`` scenarios (all K without ``quantile``) keep every limit.  The design adds
+it to the nominal violation, so the optimiser's feasibility rules see one number.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rehabplan.evaluate import TORQUE_SCALE_N_M, Context, Evaluation, Rejection
+from rehabplan.force_design import solve_muscles
+from rehabplan.model.leg import LegModel
+from rehabplan.settings import Settings
+from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
+
+SCENARIO_STREAM = 1
+"""Random stream of the robust design's scenarios (the certificate draws stream 0)."""
+BALANCE_TOLERANCE_N_M = 1e-6
+"""Unbalanced torque norm below which a frame counts as balanced (N·m), as in the nominal
+evaluation."""
+
+
+@dataclass(frozen=True)
+class ScenarioOutcome:
+    """One plan played on every scenario.
+
+    Attributes
+    ----------
+    peak_shear_N : numpy.ndarray
+        (K,) peak knee shear on each scenario (N); on unbalanced frames it is the shear of the
+        static optimisation's best effort.
+    residual_N_m : numpy.ndarray
+        (K,) largest unbalanced torque norm (N·m).
+    reserve_N_m : numpy.ndarray
+        (K,) largest reserve torque (N·m).
+    violation : numpy.ndarray
+        (K,) normalised violation of each scenario (0: every limit kept).
+    """
+
+    peak_shear_N: np.ndarray
+    residual_N_m: np.ndarray
+    reserve_N_m: np.ndarray
+    violation: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Scenarios:
+    """The K sampled models of a robust design and how many of them must keep the limits.
+
+    Attributes
+    ----------
+    contexts : tuple of Context
+        One evaluation context per sampled model.
+    required : int
+        Scenarios that must keep every limit, ``ceil(quantile · K)`` (K without a quantile).
+    shear_limit_N : float
+        Knee-shear limit (N).
+    reserve_max_N_m : float
+        Bound on each reserve torque (N·m).
+    """
+
+    contexts: tuple[Context, ...]
+    required: int
+    shear_limit_N: float
+    reserve_max_N_m: float
+
+    @classmethod
+    def build(
+        cls, model: LegModel, settings: Settings, seed: int, *, least_squares: bool = True
+    ) -> Scenarios | None:
+        """The scenarios of ``settings.robust`` for the design of ``seed`` (``None`` when off).
+
+        ``least_squares=False`` (for the search) stops a frame's static optimisation at the
+        proof that it is infeasible, as :meth:`Context.build` does."""
+        robust = settings.robust
+        k = robust.scenarios
+        if k == 0:
+            return None
+        spread = spreads(settings.uncertainty)
+        z = draw(seed, k, spread.size, stream=SCENARIO_STREAM)
+        contexts = tuple(
+            Context.build(
+                perturbed_model(model, spread, row), settings, least_squares=least_squares
+            )
+            for row in z
+        )
+        required = k if robust.quantile is None else math.ceil(robust.quantile * k - 1e-9)
+        return cls(
+            contexts,
+            max(1, required),
+            settings.limits.knee_shear_N,
+            settings.muscles.reserve_max_N_m,
+        )
+
+    def play(self, evaluations: Sequence[Evaluation]) -> list[ScenarioOutcome]:
+        """Play each evaluated plan (motion and force fixed) on every scenario.
+
+        One static optimisation per scenario covers the frames of all the plans, warm-started
+        from the nominal solution."""
+        if not evaluations:
+            return []
+        sizes = [e.q.shape[0] for e in evaluations]
+        ends = np.cumsum(sizes)[:-1]
+        q, qd, qdd = (np.vstack([getattr(e, a) for e in evaluations]) for a in ("q", "qd", "qdd"))
+        f_ext = np.vstack([e.f_ext for e in evaluations])
+        start = np.vstack([_multipliers(e) for e in evaluations])
+        k, p = len(self.contexts), len(evaluations)
+        shear, residual, reserve = np.zeros((3, p, k))
+        for j, context in enumerate(self.contexts):
+            s = context.settings
+            analysis = context.model.analyse(
+                q, qd, qdd, coriolis=s.exercise.coriolis, axis=s.knee.compression_axis
+            )
+            muscles = solve_muscles(analysis, context.muscles, f_ext, start=start)
+            frames = analysis.knee_load(muscles.forces, f_ext).shear_magnitude_N
+            unbalanced = np.linalg.norm(muscles.residual_torque, axis=1)
+            unbalanced[unbalanced <= BALANCE_TOLERANCE_N_M] = 0.0
+            reserves = np.abs(muscles.reserve_torque).max(axis=1)
+            for i, (a, b, c) in enumerate(
+                zip(*(np.split(v, ends) for v in (frames, unbalanced, reserves)), strict=True)
+            ):
+                shear[i, j], residual[i, j], reserve[i, j] = a.max(), b.max(), c.max()
+        violation = (
+            np.maximum(0.0, shear - self.shear_limit_N) / self.shear_limit_N
+            + residual / TORQUE_SCALE_N_M
+            + np.maximum(0.0, reserve - self.reserve_max_N_m) / TORQUE_SCALE_N_M
+        )
+        return [ScenarioOutcome(shear[i], residual[i], reserve[i], violation[i]) for i in range(p)]
+
+    def violation(self, results: Sequence[Evaluation | Rejection]) -> np.ndarray:
+        """(P,) robust violation of each result: the :attr:`required`-th smallest scenario
+        violation of a nominally feasible plan, 0 for the others (their nominal violation
+        already ranks them)."""
+        out = np.zeros(len(results))
+        rows = [i for i, r in enumerate(results) if isinstance(r, Evaluation) and r.feasible]
+        outcomes = self.play([results[i] for i in rows])  # type: ignore[misc]
+        for i, outcome in zip(rows, outcomes, strict=True):
+            out[i] = self.order_violation(outcome)
+        return out
+
+    def order_violation(self, outcome: ScenarioOutcome) -> float:
+        """The :attr:`required`-th smallest scenario violation of one plan."""
+        return float(np.sort(outcome.violation)[self.required - 1])
+
+    def record(self, evaluation: Evaluation) -> dict[str, object]:
+        """What ``program.json`` keeps of the program on the scenarios (``search.robust``).
+
+        ``nominal_shear_margin_N`` is the shear limit minus the program's peak knee shear on the
+        nominal model: the headroom the robust design keeps for model error, which the online
+        corrector's nominal run-time knee model must not spend."""
+        (outcome,) = self.play([evaluation])
+        quantile_shear = float(np.sort(outcome.peak_shear_N)[self.required - 1])
+        nominal_peak = float(np.max(evaluation.knee.shear_magnitude_N))
+        return {
+            "scenarios": len(self.contexts),
+            "required": self.required,
+            "scenario_stream": SCENARIO_STREAM,
+            "scenarios_feasible": int(np.sum(outcome.violation == 0.0)),
+            "scenario_peak_shear_N": [float(v) for v in outcome.peak_shear_N],
+            "scenario_unbalanced": int(np.sum(outcome.residual_N_m > 0.0)),
+            "required_peak_shear_N": quantile_shear,
+            "robust_shear_margin_N": self.shear_limit_N - quantile_shear,
+            "nominal_peak_shear_N": nominal_peak,
+            "nominal_shear_margin_N": self.shear_limit_N - nominal_peak,
+        }
+
+
+def _multipliers(evaluation: Evaluation) -> np.ndarray:
+    """The nominal static optimisation's multipliers (the scenarios' warm start)."""
+    if evaluation.design is None:
+        return np.zeros_like(evaluation.q)
+    return evaluation.design.muscles.multipliers
