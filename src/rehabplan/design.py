@@ -247,17 +247,12 @@ def _densely_feasible(
     detail = ", ".join(
         f"{k} (margin {v:.4g})" for k, v in evaluations[0].failed_constraints().items()
     )
-    if problem.robust is not None and not robust_ok[0]:
+    if problem.robust is not None:
         robust = problem.robust
-        detail = ", ".join(
-            filter(
-                None,
-                [
-                    detail,
-                    f"knee shear on fewer than {robust.required} of the "
-                    f"{len(robust.contexts)} robust scenarios",
-                ],
-            )
+        fails = "" if robust_ok[0] else ", and it breaks a limit on too many of them"
+        detail += (
+            f"; robust design: a plan must also keep the limits on {robust.required} of "
+            f"{len(robust.contexts)} robust scenarios{fails}"
         )
     raise InfeasibleError(
         f"no plan satisfies every constraint after {result.evaluations} evaluations "

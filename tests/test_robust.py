@@ -1,0 +1,189 @@
+"""Robust design: the ``[robust]`` settings, the scenarios' order statistic, zero spread giving
+the nominal constraint, and the design wiring (the program keeps the limits on the scenarios it
+records, or the design says that no plan does)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rehabplan as rp
+from rehabplan.cli import main
+from rehabplan.design import design
+from rehabplan.errors import ConfigError, InfeasibleError
+from rehabplan.evaluate import Evaluation, evaluate
+from rehabplan.plan import Plan
+from rehabplan.settings import Settings, settings_from_dict
+from rehabplan.uncertainty.robust import SCENARIO_STREAM, Scenarios
+from rehabplan.uncertainty.sampling import GROUPS, draw, perturbed_model, spreads
+from rehabplan.units import DEG
+
+PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
+OFF = dict.fromkeys(GROUPS, 0.0)
+QUICK = {
+    "ga": {"population_size": 16, "max_generations": 4},
+    "exercise": {"samples_per_cycle": 32, "search_samples_per_cycle": 32},
+    "search": {"period_s": [6.0, 10.0], "force_N": [0.0, 20.0]},
+}
+"""The quick search of tests/test_design.py."""
+
+
+def _settings(**sections: dict) -> Settings:
+    return settings_from_dict({"exercise": {"samples_per_cycle": 40}, **sections})
+
+
+def _evaluation(settings: Settings) -> Evaluation:
+    """Hip 0→20°, knee 0→30° over 4 s, a 10 N initial force."""
+    plan = Plan(
+        joints=("hip_flexion", "knee_flexion"),
+        alpha=np.array([20.0, 30.0]) * DEG,
+        t1=np.array([2.0, 2.0]),
+        d1=np.zeros(2),
+        d2=np.zeros(2),
+        period=4.0,
+        force_N=10.0,
+        force_rz=0.0,
+        force_ry=0.0,
+    )
+    return evaluate(plan, rp.build_model(PATIENT), settings)
+
+
+@pytest.mark.parametrize(
+    ("robust", "field"),
+    [
+        ({"scenarios": 4, "quantile": 1.0}, "robust.quantile"),
+        ({"scenarios": 4, "quantile": 0.0}, "robust.quantile"),
+        ({"scenarios": -1}, "robust.scenarios"),
+        ({"quantile": 0.9}, "robust"),
+        ({"scenarios": 4, "seed": 3}, "robust.seed"),
+    ],
+)
+def test_bad_robust_settings_name_the_field(robust: dict, field: str) -> None:
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        settings_from_dict({"robust": robust})
+
+
+def test_cli_design_with_bad_robust_settings_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    toml = tmp_path / "s.toml"
+    toml.write_text("[robust]\nscenarios = 16\nquantile = 1.5\n", encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["design", "--settings", str(toml), "--out", str(out)]) == 2
+    assert "robust.quantile" in capsys.readouterr().err.replace("\n", "")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("k", "quantile", "required"), [(4, None, 4), (4, 0.5, 2), (4, 0.6, 3), (16, 0.95, 16)]
+)
+def test_required_scenarios_are_the_quantile_order(
+    k: int, quantile: float | None, required: int
+) -> None:
+    settings = _settings(robust={"scenarios": k, "quantile": quantile}, uncertainty=OFF)
+    scenarios = Scenarios.build(rp.build_model(PATIENT), settings, seed=0)
+    assert scenarios is not None and len(scenarios.contexts) == k
+    assert scenarios.required == required
+
+
+def test_no_scenarios_is_the_nominal_design() -> None:
+    assert Scenarios.build(rp.build_model(PATIENT), Settings(), seed=0) is None
+
+
+def test_zero_spread_scenarios_are_the_nominal_model() -> None:
+    """Every scenario of a switched-off uncertainty model replays the nominal evaluation."""
+    settings = _settings(robust={"scenarios": 3}, uncertainty=OFF)
+    nominal = _evaluation(settings)
+    scenarios = Scenarios.build(rp.build_model(PATIENT), settings, seed=0)
+    assert scenarios is not None
+    (outcome,) = scenarios.play([nominal])
+    peak = nominal.knee.shear_magnitude_N.max()
+    np.testing.assert_allclose(outcome.peak_shear_N, peak, rtol=1e-6, atol=1e-6)
+    expected = max(0.0, peak - settings.limits.knee_shear_N) / settings.limits.knee_shear_N
+    np.testing.assert_allclose(outcome.violation, expected, atol=1e-6)
+    record = scenarios.record(nominal)
+    assert record["nominal_peak_shear_N"] == pytest.approx(peak)
+    assert record["required_peak_shear_N"] == pytest.approx(peak, rel=1e-6)
+
+
+def test_robust_violation_is_the_required_order_statistic() -> None:
+    """Sampled scenarios: the plan's robust violation is the required-th smallest scenario
+    violation, so asking fewer scenarios never makes a plan worse; batching plans does not
+    change a plan's outcome."""
+    model = rp.build_model(PATIENT)
+    every = _settings(robust={"scenarios": 6})
+    half = _settings(robust={"scenarios": 6, "quantile": 0.5})
+    nominal = _evaluation(every)
+    all_k = Scenarios.build(model, every, seed=2)
+    some = Scenarios.build(model, half, seed=2)
+    assert all_k is not None and some is not None
+    (alone,) = all_k.play([nominal])
+    pair = all_k.play([nominal, nominal])
+    np.testing.assert_allclose(pair[1].peak_shear_N, alone.peak_shear_N, rtol=1e-9)
+    assert alone.violation.shape == (6,) and np.all(alone.violation >= 0.0)
+    assert len(set(np.round(alone.peak_shear_N, 6))) > 1  # the scenarios differ
+    expected = np.sort(alone.violation)
+    if nominal.feasible:
+        assert all_k.violation([nominal])[0] == pytest.approx(expected[-1])
+        assert some.violation([nominal])[0] == pytest.approx(expected[2])
+    else:  # an infeasible plan is ranked by its nominal violation only
+        assert all_k.violation([nominal])[0] == 0.0
+
+
+def test_scenarios_are_independent_of_the_certificate_sample() -> None:
+    size = spreads(Settings().uncertainty).size
+    scenarios = draw(0, 8, size, stream=SCENARIO_STREAM)
+    certificate = draw(0, 8, size)
+    assert not np.any(np.isclose(scenarios, certificate))
+
+
+def test_scenario_models_are_the_sampler_s() -> None:
+    model = rp.build_model(PATIENT)
+    settings = _settings(robust={"scenarios": 2})
+    scenarios = Scenarios.build(model, settings, seed=5)
+    assert scenarios is not None
+    spread = spreads(settings.uncertainty)
+    z = draw(5, 2, spread.size, stream=SCENARIO_STREAM)
+    for context, row in zip(scenarios.contexts, z, strict=True):
+        expected = perturbed_model(model, spread, row)
+        np.testing.assert_array_equal(context.model.pcsa, expected.pcsa)
+        np.testing.assert_array_equal(context.model.moment_arm_scale, expected.moment_arm_scale)
+
+
+@pytest.mark.slow
+def test_zero_spread_robust_design_is_the_nominal_design() -> None:
+    """With every spread off, each scenario is the nominal model: the search takes the same
+    path and the program is the nominal one, its record showing every scenario feasible."""
+    nominal = design(PATIENT, settings_from_dict(QUICK), seed=0)
+    settings = settings_from_dict({**QUICK, "robust": {"scenarios": 2}, "uncertainty": OFF})
+    robust = design(PATIENT, settings, seed=0)
+    assert robust.designed.indices.E == nominal.designed.indices.E
+    record = robust.to_dict()["search"]["robust"]
+    assert record["scenarios"] == 2 and record["scenarios_feasible"] == 2
+    assert record["robust_shear_margin_N"] == pytest.approx(
+        record["nominal_shear_margin_N"], abs=1e-6
+    )
+    assert "robust" not in nominal.to_dict()["search"]
+
+
+@pytest.mark.slow
+def test_robust_design_keeps_the_limits_on_its_scenarios() -> None:
+    """With the packaged spreads the quick search either returns a program that keeps every
+    limit on at least the required scenarios (checked again here, on models rebuilt from the
+    seed) or says that no plan it found does."""
+    settings = settings_from_dict({**QUICK, "robust": {"scenarios": 4, "quantile": 0.5}})
+    try:
+        program = design(PATIENT, settings, seed=0)
+    except InfeasibleError as exc:
+        assert "robust scenarios" in str(exc)
+        return
+    assert program.designed.feasible
+    scenarios = Scenarios.build(program.model, settings, seed=0)
+    assert scenarios is not None
+    (outcome,) = scenarios.play([program.designed])
+    assert np.sum(outcome.violation == 0.0) >= scenarios.required
+    record = program.to_dict()["search"]["robust"]
+    assert record["scenarios_feasible"] >= scenarios.required
+    assert record["required_peak_shear_N"] <= settings.limits.knee_shear_N
