@@ -272,3 +272,59 @@ def test_cli_writes_the_certificate_files(tmp_path: Path) -> None:
     assert record["sensitivity"]["knee_shear_N"]["moment_arms"] == 0.0
     for name in ("uncertainty_shear.png", "uncertainty_sensitivity.png"):
         assert (folder / name).stat().st_size > 0
+
+
+def test_sampled_model_equals_rescaling_the_sampled_data(standard_model: rp.LegModel) -> None:
+    """The sampler keeps the nominal skeleton: its model is what scale_model gives for the
+    sampled segments and data."""
+    from rehabplan.model.scaling import scale_model
+
+    spread = spreads(Settings().uncertainty)
+    model = perturbed_model(standard_model, spread, draw(3, 1, spread.size)[0])
+    rebuilt = scale_model(model.data, model.patient, model.scaled.segments)
+    np.testing.assert_allclose(model.scaled.pcsa, rebuilt.pcsa, rtol=1e-13)
+    np.testing.assert_allclose(model.scaled.muscles.f0, rebuilt.muscles.f0, rtol=1e-13)
+    np.testing.assert_allclose(model.scaled.muscles.l_opt, rebuilt.muscles.l_opt, rtol=1e-13)
+    for name in ("mass", "com", "inertia"):
+        np.testing.assert_allclose(
+            getattr(model.scaled.inertia, name), getattr(rebuilt.inertia, name), rtol=1e-13
+        )
+
+
+def test_reused_geometry_gives_the_same_analysis(standard_model: rp.LegModel) -> None:
+    """A sampled model analysed on the nominal model's motion geometry: the same analysis; a
+    geometry of other joint angles is not reused."""
+    spread = spreads(Settings().uncertainty)
+    model = perturbed_model(standard_model, spread, draw(4, 1, spread.size)[0])
+    q, qd, qdd = _states()
+    geometry = standard_model.motion_geometry(q)
+    fresh = model.analyse(q, qd, qdd)
+    for reuse in (geometry, standard_model.motion_geometry(q + 0.01)):
+        reused = model.analyse(q, qd, qdd, geometry=reuse)
+        for name in ("torques_without_force", "moment_arms", "f_max", "knee_pull", "knee_inertial"):
+            np.testing.assert_allclose(
+                getattr(reused, name), getattr(fresh, name), rtol=1e-12, atol=1e-12
+            )
+
+
+def test_certificate_fast_path_matches_the_plain_certificate() -> None:
+    """Reused geometry and the trajectory solve change no limit's margin beyond the static
+    optimisation's tolerance."""
+    from rehabplan.safety import certify_samples
+
+    program = _program(2000.0, QUIET)
+    spread = spreads(program.settings.uncertainty)
+    model = perturbed_model(program.model, spread, draw(1, 1, spread.size)[0])
+    context = Context.build(model, program.settings)
+    plain = certify_samples(program.samples, context, program.envelope, rate_hz=5.0)
+    fast = certify_samples(
+        program.samples,
+        context,
+        program.envelope,
+        rate_hz=5.0,
+        geometry=program.geometry,
+        trajectory=True,
+    )
+    for a, b in zip(plain.checks, fast.checks, strict=True):
+        assert a.name == b.name and a.passed == b.passed
+        assert b.min_margin == pytest.approx(a.min_margin, rel=1e-6, abs=1e-6)

@@ -41,7 +41,7 @@ from scipy.interpolate import PchipInterpolator
 from rehabplan.errors import ConfigError, ModelError, SafetyError
 from rehabplan.evaluate import Context, Evaluation
 from rehabplan.force_design import solve_muscles
-from rehabplan.model.leg import LegModel
+from rehabplan.model.leg import LegModel, MotionGeometry
 from rehabplan.plan import Plan, effective_rom
 from rehabplan.settings import Settings
 from rehabplan.trajectory import QuinticCycle, quintic_cycle
@@ -474,9 +474,15 @@ class _Physics:
     feasible: np.ndarray
 
 
-def _physics(samples: ProgramSamples, context: Context) -> _Physics:
+def _physics(
+    samples: ProgramSamples,
+    context: Context,
+    geometry: MotionGeometry | None = None,
+    trajectory: bool = False,
+) -> _Physics:
     """Knee shear, unbalanced and reserve torque norms at every sample; NaN where the model
-    cannot evaluate the state (non-finite, or outside the model's range of motion)."""
+    cannot evaluate the state (non-finite, or outside the model's range of motion).
+    ``geometry`` and ``trajectory`` only speed the evaluation up (:func:`certify_samples`)."""
     model, s = context.model, context.settings
     n = samples.time_s.size
     states = np.hstack([samples.q, samples.qd, samples.qdd, samples.f_ext])
@@ -492,9 +498,10 @@ def _physics(samples: ProgramSamples, context: Context) -> _Physics:
             samples.qdd[ok],
             coriolis=s.exercise.coriolis,
             axis=s.knee.compression_axis,
+            geometry=geometry,
         )
         force = samples.f_ext[ok]
-        muscles = solve_muscles(analysis, context.muscles, force)
+        muscles = solve_muscles(analysis, context.muscles, force, trajectory=trajectory)
         shear[ok] = analysis.knee_load(muscles.forces, force).shear_magnitude_N
         residual[ok] = np.linalg.norm(muscles.residual_torque, axis=1)
         reserve[ok] = np.abs(muscles.reserve_torque).max(axis=1)
@@ -605,6 +612,8 @@ def certify_samples(
     *,
     rate_hz: float,
     recorded_foot: tuple[np.ndarray, np.ndarray] | None = None,
+    geometry: MotionGeometry | None = None,
+    trajectory: bool = False,
 ) -> Certificate:
     """Check every limit of ``envelope`` at every sample of a program.
 
@@ -621,6 +630,13 @@ def certify_samples(
     recorded_foot : tuple of numpy.ndarray, optional
         (n, 3) foot position (m) and velocity (m/s), pelvis frame, as a program file holds
         them; if given, they must match the model's at the samples' joint states.
+    geometry : MotionGeometry, optional
+        :meth:`~rehabplan.model.leg.LegModel.motion_geometry` at ``samples.q`` of a model
+        with the same segments (a sampled patient's nominal model), reused.
+    trajectory : bool, optional
+        Solve the static optimisation as consecutive frames of a motion (strided solves warm
+        start their neighbours, :func:`~rehabplan.muscles.distribute_forces`): the same
+        forces to its tolerance, faster.
 
     Returns
     -------
@@ -631,7 +647,7 @@ def certify_samples(
     if n < 2:
         raise ConfigError(f"samples: need at least 2, got {n}")
     everywhere = np.arange(n)
-    physics = _physics(samples, context)
+    physics = _physics(samples, context, geometry, trajectory)
     force = np.linalg.norm(samples.f_ext, axis=1)
     checks = [
         _limit_check(

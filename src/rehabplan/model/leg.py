@@ -21,7 +21,7 @@ import numpy as np
 from rehabplan.config import CompressionAxis, Patient, Side, check_choice
 from rehabplan.errors import ConfigError
 from rehabplan.model.dynamics import inverse_dynamics, mechanical_energy
-from rehabplan.model.geometry import lengths_and_moment_arms, path_state
+from rehabplan.model.geometry import PathState, lengths_and_moment_arms, path_state
 from rehabplan.model.hill import force_bounds
 from rehabplan.model.kinematics import (
     FOOT,
@@ -177,6 +177,43 @@ class MotionAnalysis:
 
 def _mirror(side: Side) -> np.ndarray:
     return np.array([1.0, 1.0, -1.0]) if side is Side.LEFT else np.ones(3)
+
+
+@dataclass(frozen=True, eq=False)
+class MotionGeometry:
+    """What :meth:`LegModel.analyse` derives from the joint angles and the segment lengths
+    alone: reusable on every model that differs only in inertia, muscle strength, moment-arm
+    scale, patellar-tendon angle or passive stiffness (a sampled patient,
+    :mod:`rehabplan.uncertainty`).
+
+    Attributes
+    ----------
+    q : numpy.ndarray
+        (N, 7) joint angles it was computed at (rad).
+    segment_lengths_m : tuple of float
+        Lengths of the model's segments (m), checked on reuse.
+    pose, state
+        Body poses and muscle-path state.
+    lengths, moment_arms : numpy.ndarray
+        (N, 27) m and (N, 7, 27) m, the path geometry's (before any moment-arm scale).
+    foot : numpy.ndarray
+        (N, 1, 3) robot contact point, right-leg frame (m).
+    foot_jacobian : numpy.ndarray
+        (N, 3, 7) its Jacobian, right-leg frame (m/rad).
+    pull : numpy.ndarray
+        (N, 27, 3) pull of a unit tension on tibia+foot along the paths (before the
+        patellar tendon's).
+    """
+
+    q: np.ndarray
+    segment_lengths_m: tuple[float, ...]
+    pose: Pose
+    state: PathState
+    lengths: np.ndarray
+    moment_arms: np.ndarray
+    foot: np.ndarray
+    foot_jacobian: np.ndarray
+    pull: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -509,6 +546,7 @@ class LegModel:
         qdd: np.ndarray,
         coriolis: bool = True,
         axis: CompressionAxis | str = CompressionAxis.LONG_AXIS,
+        geometry: MotionGeometry | None = None,
     ) -> MotionAnalysis:
         """Compute once everything of a motion that the robot's force does not change.
 
@@ -520,22 +558,27 @@ class LegModel:
             Keep velocity-product terms.
         axis : {"long_axis", "plateau"}
             Knee compression axis.
+        geometry : MotionGeometry, optional
+            :meth:`motion_geometry` of a model with this one's segment lengths and muscle
+            paths, reused when computed at these ``q`` (recomputed otherwise).
         """
         q, qd, qdd = self.check_states(q, qd, qdd)
-        pose = self.pose(q)
-        paths = self.scaled.geometry.paths
-        state = path_state(paths, pose, q)
-        lengths, arms = lengths_and_moment_arms(paths, state, pose)
-        arms = self._scaled_arms(arms)
+        if geometry is None or not self._fits(geometry, q):
+            geometry = self.motion_geometry(q)
+        pose, lengths, foot, jac = (
+            geometry.pose,
+            geometry.lengths,
+            geometry.foot,
+            geometry.foot_jacobian,
+        )
+        arms = self._scaled_arms(geometry.moment_arms)
         f_min, f_max = force_bounds(
             self.scaled.muscles, lengths, -np.einsum("nij,ni->nj", arms, qd)
         )
-        foot = self._foot_world(pose)
-        jac = points_jacobian(pose, np.array([FOOT]), foot)[:, 0]
         qd_dyn = qd if coriolis else np.zeros_like(qd)
         inertia = self.scaled.inertia
         gravity = self.gravity * self._mirror
-        pull = pull_directions(paths, state, DISTAL_BODIES["knee"])
+        pull = geometry.pull.copy()
         tendon = patellar_tendon_directions(
             pose, q[:, 3], self.data.tendon_flexion_rad, self.data.tendon_angle_rad
         )
@@ -572,6 +615,38 @@ class LegModel:
             knee_pull=pull,
             mirror=self._mirror,
             compression_axis=self.compression_axis(axis),
+        )
+
+    def motion_geometry(self, q: np.ndarray) -> MotionGeometry:
+        """The part of :meth:`analyse` fixed by the joint angles ``q`` (N, 7) and the
+        segment lengths."""
+        (q,) = self.check_states(q)
+        pose = self.pose(q)
+        paths = self.scaled.geometry.paths
+        state = path_state(paths, pose, q)
+        lengths, arms = lengths_and_moment_arms(paths, state, pose)
+        foot = self._foot_world(pose)
+        return MotionGeometry(
+            q=q,
+            segment_lengths_m=self._segment_lengths(),
+            pose=pose,
+            state=state,
+            lengths=lengths,
+            moment_arms=arms,
+            foot=foot,
+            foot_jacobian=points_jacobian(pose, np.array([FOOT]), foot)[:, 0],
+            pull=pull_directions(paths, state, DISTAL_BODIES["knee"]),
+        )
+
+    def _segment_lengths(self) -> tuple[float, ...]:
+        return tuple(float(s.length_m) for s in self.scaled.segments.values())
+
+    def _fits(self, geometry: MotionGeometry, q: np.ndarray) -> bool:
+        """``geometry`` was computed at ``q`` on a model of these segment lengths."""
+        return (
+            geometry.segment_lengths_m == self._segment_lengths()
+            and geometry.q.shape == q.shape
+            and np.array_equal(geometry.q, q)
         )
 
     def passive_moments(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:

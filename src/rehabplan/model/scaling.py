@@ -155,6 +155,18 @@ def scale_model(
         l_ts=np.array([m.l_ts for m in data.muscles]) * mt_ratio,
         pennation=np.array([m.pennation for m in data.muscles]),
     )
+    return ScaledModel(
+        geometry=geometry,
+        segments=segments,
+        inertia=segment_inertia(geometry, segments),
+        muscles=muscles,
+        pcsa=pcsa,
+    )
+
+
+def segment_inertia(geometry: ScaledGeometry, segments: dict[str, Segment]) -> Inertia:
+    """Masses (kg), centres of mass (m, body frames) and inertia tensors (kg·m²) of thigh,
+    shank and foot: ``segments`` placed on the scaled skeleton ``geometry``."""
     thigh, shank, foot = segments["thigh"], segments["shank"], segments["foot"]
     knee_origin = geometry.knee(np.zeros(1))[0]
     com = np.array(
@@ -164,11 +176,8 @@ def scale_model(
             geometry.heel + foot.com_ratio * (geometry.toe_tip - geometry.heel),
         ]
     )
-    inertia = Inertia(
+    return Inertia(
         mass=np.array([thigh.mass_kg, shank.mass_kg, foot.mass_kg]),
         com=com,
         inertia=np.array([np.diag(s.inertia_kg_m2) for s in (thigh, shank, foot)]),
-    )
-    return ScaledModel(
-        geometry=geometry, segments=segments, inertia=inertia, muscles=muscles, pcsa=pcsa
     )

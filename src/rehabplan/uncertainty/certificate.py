@@ -25,7 +25,7 @@ from scipy.stats import beta, norm
 from rehabplan.errors import ConfigError, RehabPlanError
 from rehabplan.evaluate import Context
 from rehabplan.export.robot import program_force
-from rehabplan.model.leg import LegModel
+from rehabplan.model.leg import LegModel, MotionGeometry
 from rehabplan.program_io import LoadedDesign
 from rehabplan.safety import (
     Envelope,
@@ -67,6 +67,9 @@ class Program:
         Sampling rate (Hz).
     limits : dict[str, float]
         Every limit of the nominal certificate, by check name (its unit).
+    geometry : MotionGeometry
+        The nominal model's motion geometry at the samples, shared by every sampled model
+        (the sampler keeps the segment lengths and muscle paths).
     """
 
     model: LegModel
@@ -75,6 +78,7 @@ class Program:
     samples: ProgramSamples
     rate_hz: float
     limits: dict[str, float]
+    geometry: MotionGeometry
 
     @classmethod
     def build(
@@ -86,11 +90,11 @@ class Program:
         rate_hz: float,
     ) -> Program:
         """The fixed program, its limits read from the nominal model's certificate."""
-        checks = certify_samples(
-            samples, Context.build(model, settings), envelope, rate_hz=rate_hz
-        ).checks
+        context = Context.build(model, settings)
+        checks = certify_samples(samples, context, envelope, rate_hz=rate_hz).checks
         limits = {c.name: c.limit for c in checks}
-        return cls(model, settings, envelope, samples, rate_hz, limits)
+        geometry = model.motion_geometry(samples.q)
+        return cls(model, settings, envelope, samples, rate_hz, limits, geometry)
 
 
 @dataclass(frozen=True)
@@ -128,7 +132,14 @@ def evaluate_sample(program: Program, spread: Spreads, z: np.ndarray) -> SampleR
     try:
         model = perturbed_model(program.model, spread, z)
         context = Context.build(model, program.settings)
-        cert = certify_samples(program.samples, context, program.envelope, rate_hz=program.rate_hz)
+        cert = certify_samples(
+            program.samples,
+            context,
+            program.envelope,
+            rate_hz=program.rate_hz,
+            geometry=program.geometry,
+            trajectory=True,
+        )
     except (RehabPlanError, FloatingPointError, np.linalg.LinAlgError):
         inf = float("inf")
         return SampleResult(dict.fromkeys(names, inf), dict.fromkeys(names, True), True, np.nan)

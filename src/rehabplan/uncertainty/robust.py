@@ -109,23 +109,28 @@ class Scenarios:
     def play(self, evaluations: Sequence[Evaluation]) -> list[ScenarioOutcome]:
         """Play each evaluated plan (motion and force fixed) on every scenario.
 
-        One static optimisation per scenario covers the frames of all the plans, warm-started
-        from the nominal solution."""
+        One static optimisation per scenario covers the frames of all the plans; the scenarios
+        share the motion geometry (the sampler keeps the segment lengths)."""
         if not evaluations:
             return []
         sizes = [e.q.shape[0] for e in evaluations]
         ends = np.cumsum(sizes)[:-1]
         q, qd, qdd = (np.vstack([getattr(e, a) for e in evaluations]) for a in ("q", "qd", "qdd"))
         f_ext = np.vstack([e.f_ext for e in evaluations])
-        start = np.vstack([_multipliers(e) for e in evaluations])
+        geometry = self.contexts[0].model.motion_geometry(q)
         k, p = len(self.contexts), len(evaluations)
         shear, residual, reserve = np.zeros((3, p, k))
         for j, context in enumerate(self.contexts):
             s = context.settings
             analysis = context.model.analyse(
-                q, qd, qdd, coriolis=s.exercise.coriolis, axis=s.knee.compression_axis
+                q,
+                qd,
+                qdd,
+                coriolis=s.exercise.coriolis,
+                axis=s.knee.compression_axis,
+                geometry=geometry,
             )
-            muscles = solve_muscles(analysis, context.muscles, f_ext, start=start)
+            muscles = solve_muscles(analysis, context.muscles, f_ext, trajectory=True)
             frames = analysis.knee_load(muscles.forces, f_ext).shear_magnitude_N
             unbalanced = np.linalg.norm(muscles.residual_torque, axis=1)
             unbalanced[unbalanced <= BALANCE_TOLERANCE_N_M] = 0.0
@@ -177,10 +182,3 @@ class Scenarios:
             "nominal_peak_shear_N": nominal_peak,
             "nominal_shear_margin_N": self.shear_limit_N - nominal_peak,
         }
-
-
-def _multipliers(evaluation: Evaluation) -> np.ndarray:
-    """The nominal static optimisation's multipliers (the scenarios' warm start)."""
-    if evaluation.design is None:
-        return np.zeros_like(evaluation.q)
-    return evaluation.design.muscles.multipliers

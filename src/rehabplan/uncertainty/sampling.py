@@ -5,9 +5,10 @@ sources and trust levels; docs/method.md "Model uncertainty"), scaled by the ``[
 settings.  A sampled patient is one standard-normal vector ``z`` of :attr:`Spreads.size`
 numbers, laid out by :data:`GROUPS`; :func:`perturbed_model` turns it into a
 :class:`~rehabplan.model.leg.LegModel` through the model's own construction: perturbed segment
-records and generic-model data are scaled by :func:`~rehabplan.model.scaling.scale_model`, and
-moment arms carry a per-actuator, per-DOF factor.  With every spread zero the result is the
-nominal model exactly.
+records are placed on the nominal skeleton (:func:`~rehabplan.model.scaling.segment_inertia`;
+the sampler keeps the segment lengths, so the scaled skeleton and muscle paths are the
+nominal's), muscle strength scales PCSA and F0, and moment arms carry a per-actuator, per-DOF
+factor.  With every spread zero the result is the nominal model exactly.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ from importlib import resources
 import numpy as np
 
 from rehabplan.errors import ModelError
+from rehabplan.model.anthropometry import Segment
 from rehabplan.model.leg import LegModel
 from rehabplan.model.passive import PASSIVE_KEYS
-from rehabplan.model.scaling import scale_model
+from rehabplan.model.scaling import ScaledModel, segment_inertia
 from rehabplan.settings import UncertaintySettings
 from rehabplan.units import DEG
 
@@ -210,6 +212,21 @@ def perturbed_model(nominal: LegModel, spread: Spreads, z: np.ndarray) -> LegMod
     return replace(
         nominal,
         data=sampled_data,
-        scaled=scale_model(sampled_data, nominal.patient, segments),
+        scaled=_rescaled(nominal.scaled, segments, strength[group_of]),
         moment_arm_scale=arms,
+    )
+
+
+def _rescaled(
+    scaled: ScaledModel, segments: dict[str, Segment], strength: np.ndarray
+) -> ScaledModel:
+    """The nominal scaled model with sampled segments and muscle strength: what
+    :func:`~rehabplan.model.scaling.scale_model` gives for the sampled data, without rebuilding
+    the skeleton and muscle paths, which the segment lengths fix and the sampler keeps."""
+    return replace(
+        scaled,
+        segments=segments,
+        inertia=segment_inertia(scaled.geometry, segments),
+        muscles=replace(scaled.muscles, f0=scaled.muscles.f0 * strength),
+        pcsa=scaled.pcsa * strength,
     )
