@@ -16,7 +16,7 @@ from rehabplan.errors import ConfigError, InfeasibleError
 from rehabplan.evaluate import Evaluation, evaluate
 from rehabplan.plan import Plan
 from rehabplan.settings import Settings, settings_from_dict
-from rehabplan.uncertainty.robust import SCENARIO_STREAM, Scenarios
+from rehabplan.uncertainty.robust import NOMINAL_FIRST, SCENARIO_STREAM, Scenarios
 from rehabplan.uncertainty.sampling import GROUPS, draw, perturbed_model, spreads
 from rehabplan.units import DEG
 
@@ -125,11 +125,14 @@ def test_robust_violation_is_the_required_order_statistic() -> None:
     assert alone.violation.shape == (6,) and np.all(alone.violation >= 0.0)
     assert len(set(np.round(alone.peak_shear_N, 6))) > 1  # the scenarios differ
     expected = np.sort(alone.violation)
-    if nominal.feasible:
-        assert all_k.violation([nominal])[0] == pytest.approx(expected[-1])
-        assert some.violation([nominal])[0] == pytest.approx(expected[2])
-    else:  # an infeasible plan is ranked by its nominal violation only
-        assert all_k.violation([nominal])[0] == 0.0
+    assert all_k.order_violation(alone) == pytest.approx(expected[-1])
+    assert some.order_violation(alone) == pytest.approx(expected[2])
+    if nominal.feasible:  # squashed below the nominal constraints' offset
+        assert all_k.violation([nominal])[0] == pytest.approx(expected[-1] / (1 + expected[-1]))
+        assert some.violation([nominal])[0] == pytest.approx(expected[2] / (1 + expected[2]))
+        assert all_k.violation([nominal])[0] < NOMINAL_FIRST
+    else:  # a nominally infeasible plan ranks below every nominally feasible one
+        assert all_k.violation([nominal])[0] == NOMINAL_FIRST
 
 
 def test_scenarios_are_independent_of_the_certificate_sample() -> None:

@@ -249,7 +249,8 @@ def _densely_feasible(
     )
     if problem.robust is not None:
         robust = problem.robust
-        fails = "" if robust_ok[0] else ", and it breaks a limit on too many of them"
+        nominal_ok = isinstance(evaluations[0], Evaluation) and evaluations[0].feasible
+        fails = ", and it breaks a limit on too many of them" if nominal_ok else ""
         detail += (
             f"; robust design: a plan must also keep the limits on {robust.required} of "
             f"{len(robust.contexts)} robust scenarios{fails}"

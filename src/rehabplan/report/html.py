@@ -5,7 +5,8 @@ a single self-contained page (inline CSS, figures embedded as base64 PNG data UR
 external links, the animation's script inline) built by :func:`render_report`.  It reads
 clinician first: the summary (:mod:`rehabplan.report.summary`), the figures and the animation
 of one cycle (:mod:`rehabplan.report.animation`); then the patient, the settings, the plan,
-the indices, the margins and the full safety certificate, each folded in ``<details>``.
+the indices, the margins, the full safety certificate and the model-uncertainty certificate,
+each folded in ``<details>``.
 Values are shown at the edge units of the package: angles in degrees, every other value in
 the SI unit its name ends with; every text is escaped.
 """
@@ -31,6 +32,7 @@ from rehabplan.report.animation import animation_html
 from rehabplan.report.figures import comparison_figure, fig2, fig3
 from rehabplan.report.search_figure import search_figure
 from rehabplan.report.summary import clinician_summary
+from rehabplan.uncertainty.files import StoredUncertainty, read_uncertainty
 from rehabplan.units import DEG, unit_suffix
 
 PNG_DPI = 110
@@ -207,6 +209,75 @@ def _certificate_section(certificate: Mapping[str, Any] | None) -> str:
     return "<h2>Safety certificate</h2>" + _value_table(certificate)
 
 
+def _uncertainty_section(program: Program, stored: StoredUncertainty | None) -> str:
+    """The probabilistic certificate (``rehabplan certify``) and, for a robust design, its
+    scenarios."""
+    parts = ["<h2>Model uncertainty</h2>"]
+    robust = program.evidence.get("robust")
+    if robust is not None:
+        parts.append(
+            f"<p>Robust design: the knee-shear limit was held on {robust['required']} of "
+            f"{robust['scenarios']} sampled patient models (their peak shear "
+            f"{robust['required_peak_shear_N']:.1f} N at that order); the program keeps "
+            f"{robust['nominal_shear_margin_N']:.1f} N of shear margin on the nominal model.</p>"
+        )
+    if stored is None:
+        parts.append(
+            '<p class="note">No probabilistic certificate in this folder: '
+            "<code>rehabplan certify DIR</code> evaluates the program on sampled patients.</p>"
+        )
+        return "".join(parts)
+    record = stored.record
+    shear = record["limits"].get("knee_shear_N")
+    mu = record["sensitivity"].get("knee_shear_N", {})
+    if shear is not None:
+        lo, hi = shear["p_exceed_ci95"]
+        driver = max(mu, key=mu.get) if mu else None
+        parts.append(
+            f"<p>On {record['samples']} sampled patients (seed {record['seed']}) the peak knee "
+            f"shear exceeds its {shear['limit']:g} N limit with probability "
+            f"<strong>{shear['p_exceed']:.3f}</strong> (95 % CI {lo:.3f}–{hi:.3f}); "
+            f"{record['unbalanced_samples']} sampled patients could not be balanced and count "
+            "as exceeding."
+            + (
+                f" The parameter group that drives the shear: <strong>{_esc(driver)}</strong>."
+                if driver
+                else ""
+            )
+            + "</p>"
+        )
+    rows = [
+        (
+            name,
+            format_value(entry["p_exceed"]),
+            format_value(entry["p_exceed_ci95"]),
+            *(format_value(entry["quantiles"].get(q)) for q in ("0.5", "0.95", "0.99")),
+        )
+        for name, entry in record["limits"].items()
+    ]
+    parts.append(
+        _table(
+            ("limit", "P(exceed)", "95 % CI", "median peak", "95 % peak", "99 % peak"),
+            rows,
+            numeric=(1, 3, 4, 5),
+        )
+    )
+    if mu:
+        parts.append(
+            _table(
+                ("parameter group", "Morris μ* of the peak knee shear (N)"),
+                [(g, format_value(v)) for g, v in sorted(mu.items(), key=lambda kv: -kv[1])],
+                numeric=(1,),
+            )
+        )
+    for name, data in sorted(stored.images.items()):
+        encoded = base64.b64encode(data).decode("ascii")
+        parts.append(
+            f'<figure><img alt="{_esc(name)}" src="data:image/png;base64,{encoded}"></figure>'
+        )
+    return "".join(parts)
+
+
 def _comparison_section(program: Program) -> str:
     table = program.comparison()
     rows = []
@@ -291,6 +362,7 @@ def render_report(
     program: Program,
     certificate: Mapping[str, Any] | None,
     images: Mapping[str, bytes] | None = None,
+    uncertainty: StoredUncertainty | None = None,
 ) -> str:
     """The HTML report of a program as one self-contained page.
 
@@ -303,6 +375,8 @@ def render_report(
         exported yet (the report says so).
     images : mapping of str to bytes, optional
         PNG bytes of each figure by the file stem in :data:`FIGURES`; drawn here if omitted.
+    uncertainty : StoredUncertainty, optional
+        The folder's probabilistic certificate, if ``rehabplan certify`` wrote one.
 
     Returns
     -------
@@ -320,6 +394,7 @@ def render_report(
         _comparison_section(program),
         _margins_section(program),
         _certificate_section(certificate),
+        _uncertainty_section(program, uncertainty),
     ]
     sections = [
         _summary_section(program, certificate),
@@ -374,7 +449,8 @@ def write_figures_and_report(program: Program, folder: Path) -> None:
         The designed program.
     folder : Path
         An existing folder (the design's output folder); its ``robot_program.json``, if
-        present, supplies the safety certificate.
+        present, supplies the safety certificate, and its ``certificate_uncertainty.json``
+        the probabilistic one.
     """
     folder = Path(folder)
     certificate = read_certificate(folder)
@@ -384,7 +460,9 @@ def write_figures_and_report(program: Program, folder: Path) -> None:
         fig = build(program)
         images[stem] = files[f"{stem}.png"] = figure_bytes(fig, "png")
         files[f"{stem}.svg"] = figure_bytes(fig, "svg")
-    files["report.html"] = render_report(program, certificate, images).encode("utf-8")
+    files["report.html"] = render_report(
+        program, certificate, images, read_uncertainty(folder)
+    ).encode("utf-8")
     with atomic_directory(folder) as tmp:
         for name, data in files.items():
             (tmp / name).write_bytes(data)

@@ -1,12 +1,17 @@
 """Files of the probabilistic certificate, written all-or-nothing into a design folder:
-``certificate_uncertainty.json``, the peak-shear histogram and the sensitivity bar chart."""
+``certificate_uncertainty.json``, the peak-shear histogram and the sensitivity bar chart; and
+read back for the report."""
 
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from rehabplan.errors import ModelError
 from rehabplan.export.files import atomic_directory, write_json
 from rehabplan.uncertainty.certificate import SHEAR, UncertaintyCertificate
 
@@ -63,3 +68,47 @@ def write_uncertainty(cert: UncertaintyCertificate, folder: str | Path) -> list[
         _histogram(tmp / HISTOGRAM_FILE, cert)
         _sensitivity(tmp / SENSITIVITY_FILE, cert)
     return [out / JSON_FILE, out / HISTOGRAM_FILE, out / SENSITIVITY_FILE]
+
+
+@dataclass(frozen=True)
+class StoredUncertainty:
+    """A design folder's probabilistic certificate as written by :func:`write_uncertainty`.
+
+    Attributes
+    ----------
+    record : dict
+        ``certificate_uncertainty.json``.
+    images : dict[str, bytes]
+        PNG bytes of the histogram and the sensitivity chart, by file name (those present).
+    """
+
+    record: dict[str, Any]
+    images: dict[str, bytes]
+
+
+def read_uncertainty(folder: str | Path) -> StoredUncertainty | None:
+    """The certificate in ``folder`` (``None`` if :data:`JSON_FILE` is not there).
+
+    Raises
+    ------
+    ModelError
+        If the JSON file is not a JSON object with the certificate's keys.
+    """
+    path = Path(folder) / JSON_FILE
+    if not path.exists():
+        return None
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"{path}: not valid JSON ({exc})") from None
+    missing = {"samples", "seed", "limits", "unbalanced_samples", "sensitivity"} - set(
+        record if isinstance(record, dict) else ()
+    )
+    if missing:
+        raise ModelError(f"{path}: not a probabilistic certificate (missing {sorted(missing)})")
+    images = {
+        name: (Path(folder) / name).read_bytes()
+        for name in (HISTOGRAM_FILE, SENSITIVITY_FILE)
+        if (Path(folder) / name).exists()
+    }
+    return StoredUncertainty(record, images)

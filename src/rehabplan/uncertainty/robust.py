@@ -10,7 +10,9 @@ unbalanced torque and of its reserve torques (the units of
 counts against the plan, as it does in the certificate.  The plan's robust violation is the
 :attr:`Scenarios.required`-th smallest scenario violation: zero when at least
 ``ceil(quantile · K)`` scenarios (all K without ``quantile``) keep every limit.  The design adds
-it to the nominal violation, so the optimiser's feasibility rules see one number.
+it (squashed below 1) to the nominal violation, and 1 to a nominally infeasible plan's
+(:meth:`Scenarios.violation`), so the optimiser's feasibility rules see one number and rank the
+nominal constraints first.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
 
 SCENARIO_STREAM = 1
 """Random stream of the robust design's scenarios (the certificate draws stream 0)."""
+NOMINAL_FIRST = 1.0
+"""Violation added to a nominally infeasible plan: more than any squashed scenario violation."""
 BALANCE_TOLERANCE_N_M = 1e-6
 """Unbalanced torque norm below which a frame counts as balanced (N·m), as in the nominal
 evaluation."""
@@ -147,14 +151,19 @@ class Scenarios:
         return [ScenarioOutcome(shear[i], residual[i], reserve[i], violation[i]) for i in range(p)]
 
     def violation(self, results: Sequence[Evaluation | Rejection]) -> np.ndarray:
-        """(P,) robust violation of each result: the :attr:`required`-th smallest scenario
-        violation of a nominally feasible plan, 0 for the others (their nominal violation
-        already ranks them)."""
-        out = np.zeros(len(results))
+        """(P,) what each result adds to its nominal violation.
+
+        A nominally feasible plan adds its :meth:`order_violation` ``r`` squashed to
+        ``r / (1 + r)`` (below 1); any other plan adds :data:`NOMINAL_FIRST`.  So under the
+        feasibility rules every nominally infeasible plan ranks below every nominally
+        feasible one: the search cannot trade a small nominal excess (a plan just outside a
+        path limit, never played on the scenarios) for the scenarios' constraint."""
+        out = np.full(len(results), NOMINAL_FIRST)
         rows = [i for i, r in enumerate(results) if isinstance(r, Evaluation) and r.feasible]
         outcomes = self.play([results[i] for i in rows])  # type: ignore[misc]
         for i, outcome in zip(rows, outcomes, strict=True):
-            out[i] = self.order_violation(outcome)
+            r = self.order_violation(outcome)
+            out[i] = r / (1.0 + r)
         return out
 
     def order_violation(self, outcome: ScenarioOutcome) -> float:
