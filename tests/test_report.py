@@ -410,3 +410,35 @@ def test_report_renders_in_chromium(design_folder: Path, tmp_path: Path) -> None
     broken.write_text(re.sub(r"base64,[A-Za-z0-9+/=]+", "base64,AAAA", text), encoding="utf-8")
     without = _screenshot(chromium, broken, tmp_path)
     assert _coloured(without).sum() < _coloured(image).sum() / 20
+
+
+def test_report_shows_the_uncertainty_certificate(program: Program) -> None:
+    """With a probabilistic certificate in the folder the report states P(exceed), its
+    interval, the unbalanced samples and the driving group, and embeds its figures; without
+    one it says how to make it."""
+    from rehabplan.uncertainty.files import StoredUncertainty
+
+    record = {
+        "samples": 200,
+        "seed": 7,
+        "limits": {
+            "knee_shear_N": {
+                "limit": 25.0,
+                "p_exceed": 0.125,
+                "p_exceed_ci95": [0.08, 0.18],
+                "quantiles": {"0.5": 12.5, "0.95": 31.0, "0.99": None},
+            }
+        },
+        "unbalanced_samples": 3,
+        "sensitivity": {"knee_shear_N": {"moment_arms": 4.0, "patellar_tendon": 9.5}},
+    }
+    images = {"uncertainty_shear.png": PNG_SIGNATURE + b"histogram"}
+    text = render_report(program, None, uncertainty=StoredUncertainty(record, images))
+    assert "<h2>Model uncertainty</h2>" not in text  # folded like the other details
+    assert "Model uncertainty</summary>" in text
+    assert "probability <strong>0.125</strong> (95 % CI 0.080–0.180)" in text
+    assert "3 sampled patients could not be balanced" in text
+    assert "drives the shear: <strong>patellar_tendon</strong>" in text
+    encoded = base64.b64encode(images["uncertainty_shear.png"]).decode("ascii")
+    assert f"data:image/png;base64,{encoded}" in text
+    assert "rehabplan certify DIR" in render_report(program, None)

@@ -580,6 +580,11 @@ def cmd_certify(args: argparse.Namespace) -> int:
         f"driven most by {max(mu, key=mu.get)}"
     )
     paths = write_uncertainty(cert, args.dir)
+    if (Path(args.dir) / "report.html").exists():  # the report shows the new certificate
+        from rehabplan.report import write_figures_and_report
+
+        write_figures_and_report(load_design(args.dir).program(), Path(args.dir))
+        paths.append(Path(args.dir) / "report.html")
     err.print(f"wrote {', '.join(p.name for p in paths)}")
     return EXIT_OK
 
