@@ -2,7 +2,8 @@
 
 Certifies the demo design (``rehabplan demo``; pass its folder as the first argument, default
 ``demo-output``) on N = 200 sampled patients with the packaged spreads, in this process and on
-a local Dask cluster of 2 worker processes (one thread each; its start-up included).
+a local Dask cluster of 2 worker processes (one thread each; its start-up included), then
+N = 2,000 on the same cluster.
 Baseline in the same run: the nominal model's certificate of the same program samples (one
 model evaluation).  Reports the wall times, the probability that the knee shear exceeds its
 limit with its 95 % interval, the unbalanced samples, and the Morris μ* of each parameter
@@ -36,6 +37,7 @@ from rehabplan.uncertainty.certificate import (  # noqa: E402
 RESULTS = Path(__file__).parent / "results" / "certify.md"
 SAMPLES = 200
 SPLIT_SAMPLES = 50
+LARGE_SAMPLES = 2000
 SEED = 0
 
 
@@ -65,7 +67,12 @@ def main(folder: Path) -> str:
         Client(cluster) as client,
     ):
         on_dask = certify_uncertain(program, samples=SAMPLES, seed=SEED, mapper=dask_mapper(client))
-    t_dask = time.perf_counter() - start
+        t_dask = time.perf_counter() - start
+        start = time.perf_counter()
+        large = certify_uncertain(
+            program, samples=LARGE_SAMPLES, seed=SEED, mapper=dask_mapper(client), block=50
+        ).record
+        t_large = time.perf_counter() - start
     same = on_dask.record == local.record
 
     quiet = program.settings.model_copy(
@@ -102,8 +109,14 @@ def main(folder: Path) -> str:
         f"| baseline: nominal certificate (1 model) | {t_nominal:.2f} |",
         f"| N = {SAMPLES} + Morris, this process | {t_local:.1f} |",
         f"| N = {SAMPLES} + Morris, Dask LocalCluster 2 workers (start-up included) | {t_dask:.1f} |",
+        f"| N = {LARGE_SAMPLES} + Morris, the same Dask cluster (started) | {t_large:.1f} |",
         "",
         f"Dask result identical to the in-process one: {same}.",
+        "",
+        f"N = {LARGE_SAMPLES}: P(exceed) = {large['limits'][SHEAR]['p_exceed']:.3f} "
+        f"(CI {large['limits'][SHEAR]['p_exceed_ci95'][0]:.3f}–"
+        f"{large['limits'][SHEAR]['p_exceed_ci95'][1]:.3f}), "
+        f"{large['unbalanced_samples']} unbalanced.",
         "",
         f"**P(peak knee shear > {shear['limit']:g} N) = {shear['p_exceed']:.3f}** "
         f"(Clopper–Pearson 95 % CI {lo:.3f}–{hi:.3f}); {r['unbalanced_samples']} of {SAMPLES} "

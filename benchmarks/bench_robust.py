@@ -1,0 +1,144 @@
+"""Benchmark: robust design (issue 17, ``[robust]``) against the nominal design.
+
+Designs the standard adult's program with the paper's settings (seed 1, the demo's; optimiser
+given as ``--optimizer``, default CMA-ES) twice in one run: nominal (the baseline) and robust
+with ``[robust] scenarios = 16`` (all 16 scenarios must keep the limits unless ``--quantile``),
+the uncertainty spreads scaled by ``--scale`` (1: as packaged).  Reports both design times, E
+and η, the robust record of ``program.json``, and certifies each program that was found on
+``--samples`` (default 1,000) sampled patients of seed 0 (stream 0: independent of the
+scenarios' stream 1).  Writes ``benchmarks/results/robust.md`` (``--out`` to change) and prints
+it.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import rehabplan as rp  # noqa: E402
+from rehabplan.design import design  # noqa: E402
+from rehabplan.errors import InfeasibleError  # noqa: E402
+from rehabplan.outputs import write_program_outputs  # noqa: E402
+from rehabplan.program_io import load_design  # noqa: E402
+from rehabplan.settings import settings_from_dict  # noqa: E402
+from rehabplan.uncertainty.certificate import SHEAR, certify_uncertain, design_program  # noqa: E402
+from rehabplan.uncertainty.sampling import GROUPS  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "robust.md"
+PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
+SEED = 1
+CERT_SEED = 0
+K = 16
+
+
+def _run(settings, optimizer: str):
+    start = time.perf_counter()
+    try:
+        program = design(PATIENT, settings, optimizer=optimizer, seed=SEED)
+    except InfeasibleError as exc:
+        return None, time.perf_counter() - start, str(exc)
+    return program, time.perf_counter() - start, ""
+
+
+def _certify(program, samples: int, folder: Path) -> tuple[dict, float]:
+    write_program_outputs(program, folder, figures=False)
+    start = time.perf_counter()
+    record = certify_uncertain(
+        design_program(load_design(folder)), samples=samples, seed=CERT_SEED
+    ).record
+    return record, time.perf_counter() - start
+
+
+def _cert_line(name: str, record: dict, seconds: float) -> str:
+    shear = record["limits"][SHEAR]
+    lo, hi = shear["p_exceed_ci95"]
+    q = shear["quantiles"]
+    fmt = lambda v: "∞" if v is None else f"{v:.1f}"  # noqa: E731
+    return (
+        f"| {name} | {record['samples']} | {shear['p_exceed']:.3f} | {lo:.3f}–{hi:.3f} | "
+        f"{record['unbalanced_samples']} | {fmt(q['0.5'])} | {fmt(q['0.95'])} | {seconds:.0f} |"
+    )
+
+
+def main(args: argparse.Namespace) -> str:
+    values = {"uncertainty": dict.fromkeys(GROUPS, args.scale)}
+    nominal_settings = settings_from_dict(values)
+    robust = {"scenarios": K} | ({} if args.quantile is None else {"quantile": args.quantile})
+    robust_settings = settings_from_dict(values | {"robust": robust})
+    nominal, t_nominal, _ = _run(nominal_settings, args.optimizer)
+    found, t_robust, why = _run(robust_settings, args.optimizer)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        certs = [("nominal", nominal, args.nominal_samples)]
+        if found is not None:
+            certs.append(("robust", found, args.samples))
+        for name, program, n in certs:
+            record, seconds = _certify(program, n, Path(tmp) / name)
+            rows.append(_cert_line(name, record, seconds))
+    d = nominal.designed.indices
+    lines = [
+        "# Robust design against the nominal design (issue 17)",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, Python "
+        f"{platform.python_version()}; 2 cores shared with other jobs (times are upper bounds).",
+        f"Standard adult, paper settings, optimiser `{args.optimizer}`, seed {SEED}; uncertainty "
+        f"spreads × {args.scale:g}; robust: K = {K} scenarios (stream 1 of seed {SEED}), "
+        + ("all required" if args.quantile is None else f"quantile {args.quantile:g}")
+        + f"; certificates on independent samples (seed {CERT_SEED}, stream 0).",
+        "",
+        "| design | wall time (s) | E (N·s) | η | peak nominal shear (N) |",
+        "|---|---:|---:|---:|---:|",
+        f"| nominal (baseline) | {t_nominal:.1f} | {d.E:.1f} | {d.eta:.3f} | "
+        f"{nominal.designed.knee.shear_magnitude_N.max():.2f} |",
+    ]
+    if found is not None:
+        r = found.designed.indices
+        record = found.evidence["robust"]
+        lines += [
+            f"| robust K = {K} | {t_robust:.1f} | {r.E:.1f} | {r.eta:.3f} | "
+            f"{found.designed.knee.shear_magnitude_N.max():.2f} |",
+            "",
+            f"Robust design time / nominal: **{t_robust / t_nominal:.2f}×**; cost in E: "
+            f"{100.0 * (r.E - d.E) / abs(d.E):+.1f} %, η {d.eta:.3f} → {r.eta:.3f}.",
+            f"Scenarios feasible: {record['scenarios_feasible']} of {record['scenarios']} "
+            f"(required {record['required']}); required-order peak shear "
+            f"{record['required_peak_shear_N']:.2f} N; nominal shear margin "
+            f"{record['nominal_shear_margin_N']:.2f} N (`search.robust` in program.json).",
+        ]
+    else:
+        lines += [
+            f"| robust K = {K} | {t_robust:.1f} | no feasible plan | | |",
+            "",
+            f"Robust design time / nominal: {t_robust / t_nominal:.2f}×. The robust search found "
+            f"no plan: {why}",
+        ]
+    lines += [
+        "",
+        "| program | samples | P(shear > limit) | 95 % CI | unbalanced | median peak (N) | "
+        "95 % peak (N) | certificate time (s) |",
+        "|---|---:|---:|---|---:|---:|---:|---:|",
+        *rows,
+        "",
+    ]
+    text = "\n".join(lines)
+    args.out.write_text(text, encoding="utf-8")
+    return text
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--optimizer", default="cmaes", choices=["ga", "cmaes"])
+    parser.add_argument("--scale", type=float, default=1.0)
+    parser.add_argument("--quantile", type=float)
+    parser.add_argument("--samples", type=int, default=1000)
+    parser.add_argument("--nominal-samples", type=int, default=200)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    print(main(parser.parse_args()))
