@@ -27,7 +27,7 @@ def _blocks(language: str) -> list[str]:
 def test_the_readme_has_the_blocks_tested_here() -> None:
     counts = {lang: len(_blocks(lang)) for lang in ("python", "toml", "text", "sh")}
     # text: the clinic app's synopsis and the command line's; sh: quick start, app, API calls
-    assert counts == {"python": 2, "toml": 3, "text": 2, "sh": 3}
+    assert counts == {"python": 2, "toml": 4, "text": 2, "sh": 3}
 
 
 def test_patient_file_example(tmp_path: Path) -> None:
@@ -42,6 +42,13 @@ def test_settings_file_examples_hold_the_defaults(tmp_path: Path, block: int) ->
     path.write_text(_blocks("toml")[block])
     # "defaults are the paper's, in brackets": the examples spell out defaults
     assert load_settings(path) == Settings()
+
+
+def test_robust_settings_example(tmp_path: Path) -> None:
+    path = tmp_path / "settings.toml"
+    path.write_text(_blocks("toml")[3])
+    robust = load_settings(path).robust
+    assert robust.scenarios == 16 and robust.quantile == 0.95
 
 
 def test_every_command_of_the_synopsis_exists(capsys: pytest.CaptureFixture[str]) -> None:
