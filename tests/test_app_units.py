@@ -303,3 +303,77 @@ def test_a_refused_robot_program_leaves_the_design_done_and_says_which_limit(
     certificate = view.summary[-1]
     assert (certificate.value, certificate.ok) == ("refused", False)
     assert "knee_shear_N: limit 40 N" in certificate.reference
+
+
+def test_uncertainty_summary_line_judges_the_upper_bound() -> None:
+    from rehabplan.app.records import uncertainty_item
+
+    def record(p: float, ci: list[float]) -> dict:
+        return {
+            "samples": 200,
+            "seed": 1,
+            "limits": {"knee_shear_N": {"limit": 25.0, "p_exceed": p, "p_exceed_ci95": ci}},
+            "unbalanced_samples": 4,
+            "sensitivity": {"knee_shear_N": {"moment_arms": 2.0, "patellar_tendon": 7.0}},
+        }
+
+    item = uncertainty_item(record(0.01, [0.001, 0.036]))
+    assert item.ok is True and item.value == "0.010 (95 % CI 0.001–0.036)"
+    assert "4 unbalanced" in item.reference and "patellar_tendon" in item.reference
+    assert uncertainty_item(record(0.04, [0.017, 0.077])).ok is False
+
+
+@pytest.mark.slow
+def test_a_robust_design_job_writes_and_shows_its_probabilistic_certificate(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A job whose settings ask for a robust design certifies it on sampled patients; the
+    report and the design page's summary show the certificate."""
+    import json
+
+    from app_server import QUICK
+
+    import rehabplan.app.worker as worker
+    from rehabplan.app.db import Design, Patient
+    from rehabplan.app.jobs import JobRunner
+    from rehabplan.app.records import design_view
+    from rehabplan.uncertainty.sampling import GROUPS
+
+    monkeypatch.setattr(worker, "ROBUST_CERTIFICATE_SAMPLES", 10)
+    settings = {**QUICK, "robust": {"scenarios": 2}, "uncertainty": dict.fromkeys(GROUPS, 0.0)}
+    patient = {"height_m": 1.75, "mass_kg": 70.0, "sex": "male", "side": "right"}
+    outcome = worker.run_design_job(worker.JobSpec(1, patient, settings, 2, "ga"))
+    assert outcome.status == "done", outcome.error
+    record = json.loads(outcome.files["certificate_uncertainty.json"])
+    assert record["samples"] == 10 and record["seed"] == 2
+    assert record["limits"]["knee_shear_N"]["p_exceed"] == 0.0  # every spread off: nominal
+    assert b"Model uncertainty" in outcome.files["report.html"]
+    assert b"Robust design: the knee-shear limit was held on 2 of 2" in outcome.files["report.html"]
+
+    sessions = open_database(tmp_path)
+    with sessions() as session:
+        row = Patient(code="P1", **patient, created_by="carl")
+        session.add(row)
+        session.flush()
+        session.add(
+            Design(
+                id=1,
+                patient_id=row.id,
+                status="running",
+                seed=2,
+                optimizer="ga",
+                settings_json=json.dumps(settings),
+                created_by="carl",
+                attempts=1,
+            )
+        )
+        session.commit()
+    runner = JobRunner(sessions, tmp_path, lambda: None)
+    runner._finish(outcome)
+    with sessions() as session:
+        view = design_view(runner.root, session.get(Design, 1))
+    assert view.damage == []
+    item = view.summary[-1]
+    assert item.label.startswith("P(knee shear > ") and item.value.startswith("0.000 ")
+    assert item.ok is False  # no exceedance in 10 samples: the upper bound is still 0.31
+    assert {"uncertainty_shear.png", "uncertainty_sensitivity.png"} <= set(view.figures)

@@ -135,7 +135,35 @@ class DesignView:
     figures: list[str]
 
 
-FIGURE_ORDER = ("fig2_results.png", "fig3_stick_figure.png", "comparison.png")
+FIGURE_ORDER = (
+    "fig2_results.png",
+    "fig3_stick_figure.png",
+    "comparison.png",
+    "uncertainty_shear.png",
+    "uncertainty_sensitivity.png",
+)
+UNCERTAINTY_FILE = "certificate_uncertainty.json"
+"""The probabilistic certificate a robust design's job adds (:mod:`rehabplan.uncertainty`)."""
+
+
+def uncertainty_item(record: dict[str, Any]) -> SummaryItem:
+    """The summary line of a probabilistic certificate: P(knee shear over its limit) on the
+    sampled patients with its 95 % interval, within its limit when the upper bound is ≤ 5 %."""
+    shear = record["limits"]["knee_shear_N"]
+    lo, hi = shear["p_exceed_ci95"]
+    mu = record["sensitivity"]["knee_shear_N"]
+    driver = max(mu, key=mu.get) if any(mu.values()) else "none"
+    return SummaryItem(
+        f"P(knee shear > {shear['limit']:g} N) on sampled patients",
+        f"{shear['p_exceed']:.3f} (95 % CI {lo:.3f}–{hi:.3f})",
+        f"{record['samples']} sampled patients, {record['unbalanced_samples']} unbalanced; "
+        f"driven most by {driver}",
+        hi <= UNCERTAINTY_OK,
+    )
+
+
+UNCERTAINTY_OK = 0.05
+"""Upper 95 % bound of P(exceed) the summary shows as within its limit."""
 
 
 def design_view(root: Path, design: Design) -> DesignView:
@@ -159,6 +187,9 @@ def design_view(root: Path, design: Design) -> DesignView:
             certificate,
             design.robot_error,
         )
+        if UNCERTAINTY_FILE in files:
+            uncertain = json.loads((folder / UNCERTAINTY_FILE).read_text(encoding="utf-8"))
+            summary = (*summary, uncertainty_item(uncertain))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return DesignView([f"its files cannot be read: {type(exc).__name__}: {exc}"], (), [])
     figures = [name for name in FIGURE_ORDER if name in files]

@@ -50,6 +50,23 @@ class Progress(Protocol):
     def report(self, design_id: int, fraction: float) -> None: ...
 
 
+ROBUST_CERTIFICATE_SAMPLES = 200
+"""Sampled patients of the probabilistic certificate a robust design's job writes."""
+
+
+def certify_robust(folder: Path, seed: int) -> None:
+    """Write the probabilistic certificate (``rehabplan certify``, N =
+    :data:`ROBUST_CERTIFICATE_SAMPLES`, the job's seed) into a design folder."""
+    from rehabplan.program_io import load_design
+    from rehabplan.uncertainty.certificate import certify_uncertain, design_program
+    from rehabplan.uncertainty.files import write_uncertainty
+
+    program = design_program(load_design(folder))
+    write_uncertainty(
+        certify_uncertain(program, samples=ROBUST_CERTIFICATE_SAMPLES, seed=seed), folder
+    )
+
+
 def run_design_job(spec: JobSpec, progress: Progress | None = None) -> JobOutcome:
     """Design, export and render one job's files in memory (runs in a worker).
 
@@ -91,6 +108,8 @@ def run_design_job(spec: JobSpec, progress: Progress | None = None) -> JobOutcom
                 export_robot(load_design(folder))
             except SafetyError as exc:
                 robot_status, robot_error = "refused", str(exc)
+            if settings.robust.scenarios:  # a robust design is certified on new patients
+                certify_robust(folder, spec.seed)
             report(0.5 * (1.0 + SEARCH_SHARE))
             write_figures_and_report(program, folder)
             files = {path.name: path.read_bytes() for path in sorted(folder.iterdir())}
