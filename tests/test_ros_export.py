@@ -33,14 +33,13 @@ from rehabplan.export.ros import (
     TOPICS,
     URDF_FILE,
     export_ros,
-    knee_shear,
     write_simulation_mcap,
 )
 from rehabplan.export.ros_cdr import CdrBatch
 from rehabplan.export.ros_messages import definition
 from rehabplan.export.urdf import JOINT_NAMES, build_urdf, quaternion_matrix
 from rehabplan.program_io import LoadedDesign, load_design
-from rehabplan.safety import program_samples
+from rehabplan.safety import ProgramSamples, program_physics, program_samples
 
 yourdfpy = pytest.importorskip("yourdfpy")
 mcap_reader = pytest.importorskip("mcap.reader")
@@ -472,11 +471,18 @@ def test_simulation_mcap_carries_the_run_with_forces_and_corrector_state(
     assert metadata["rehabplan"]["scenario"] == "force_spike"
 
 
-def test_knee_shear_helper_agrees_with_the_design_at_its_own_samples(loaded: LoadedDesign) -> None:
+def test_certified_knee_shear_agrees_with_the_design_at_its_own_samples(
+    loaded: LoadedDesign,
+) -> None:
     ev = loaded.designed
     context = Context.build(loaded.model, loaded.settings)
-    shear = knee_shear(loaded, context, ev.q, ev.qd, ev.qdd, ev.f_ext)
-    np.testing.assert_allclose(shear, ev.knee.shear_magnitude_N, rtol=1e-9, atol=1e-9)
+    # two cycles: the second repeats the first's states, which are evaluated once
+    states = [np.vstack([a, a]) for a in (ev.q, ev.qd, ev.qdd, ev.f_ext)]
+    time_s = np.concatenate([ev.time_s, ev.time_s + ev.cycle.period])
+    physics = program_physics(ProgramSamples(time_s, *states), context)
+    expected = np.tile(ev.knee.shear_magnitude_N, 2)
+    np.testing.assert_allclose(physics.shear_N, expected, rtol=1e-9, atol=1e-9)
+    assert physics.feasible.all()
 
 
 def test_channels_follow_the_mcap_ros2_profile(exported) -> None:

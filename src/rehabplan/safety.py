@@ -50,6 +50,9 @@ from rehabplan.units import DEG
 RESIDUAL_TOLERANCE_N_M = 1e-6
 """Largest torque (norm over DOFs, N·m) the muscles may leave unbalanced: rounding level, the
 threshold :mod:`rehabplan.evaluate` uses for its ``muscle_torque_residual_N_m`` margin."""
+STATE_RESOLUTION = 1e-12
+"""Joint states (rad, rad/s, rad/s²) closer than this, with the same force, are one state to
+:func:`program_physics`."""
 FILE_POSITION_TOLERANCE_M = 1e-6
 """Largest distance between a program file's foot position and the model's at the certified
 joint angles (m); the file's 9 significant digits give about 1e-9 m."""
@@ -309,6 +312,30 @@ class LimitCheck:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class Physics:
+    """The model's load at every sample of a program (what the certificate checks).
+
+    Attributes
+    ----------
+    shear_N : numpy.ndarray
+        (n,) ‖knee shear‖ (N).
+    residual_N_m : numpy.ndarray
+        (n,) norm of the torque the muscles leave unbalanced (N·m).
+    reserve_N_m : numpy.ndarray
+        (n,) largest |reserve torque| (N·m).
+    feasible : numpy.ndarray
+        (n,) bool, the static optimisation balanced the torques.
+
+    NaN (and not feasible) where the model cannot evaluate the state.
+    """
+
+    shear_N: np.ndarray
+    residual_N_m: np.ndarray
+    reserve_N_m: np.ndarray
+    feasible: np.ndarray
+
+
 @dataclass(frozen=True)
 class Certificate:
     """Every limit's check on a program's samples.
@@ -323,12 +350,16 @@ class Certificate:
         Number of samples, the cycle-boundary sample included.
     duration_s : float
         Time from the first to the last sample (s).
+    physics : Physics, optional
+        The model's load at the samples, as checked (not part of the certificate's record:
+        for a caller that needs the values, e.g. the knee shear the ROS export publishes).
     """
 
     checks: tuple[LimitCheck, ...]
     rate_hz: float
     samples: int
     duration_s: float
+    physics: Physics | None = field(default=None, repr=False, compare=False)
 
     @property
     def passed(self) -> bool:
@@ -466,17 +497,18 @@ def _limit_check(
     )
 
 
-@dataclass(frozen=True, eq=False)
-class _Physics:
-    shear_N: np.ndarray
-    residual_N_m: np.ndarray
-    reserve_N_m: np.ndarray
-    feasible: np.ndarray
-
-
-def _physics(samples: ProgramSamples, context: Context) -> _Physics:
+def program_physics(samples: ProgramSamples, context: Context) -> Physics:
     """Knee shear, unbalanced and reserve torque norms at every sample; NaN where the model
-    cannot evaluate the state (non-finite, or outside the model's range of motion)."""
+    cannot evaluate the state (non-finite, or outside the model's range of motion).
+
+    A sample that repeats an earlier sample's state is evaluated once, as every cycle of a
+    program whose period is a whole number of sampling steps repeats the first: same force bit
+    for bit, and joint angles, velocities and accelerations equal to within
+    :data:`STATE_RESOLUTION` (rad, rad/s, rad/s²; the plan at ``t`` and ``t + T`` differs by
+    the rounding of ``t mod T``, about 1e-15, far below the static optimisation's tolerance).
+    The distinct states are solved in time order, warm-started from their neighbours
+    (``trajectory``), which changes only the speed.
+    """
     model, s = context.model, context.settings
     n = samples.time_s.size
     states = np.hstack([samples.q, samples.qd, samples.qdd, samples.f_ext])
@@ -485,24 +517,32 @@ def _physics(samples: ProgramSamples, context: Context) -> _Physics:
     ok[ok] = np.all((samples.q[ok] >= low) & (samples.q[ok] <= high), axis=1)
     shear, residual, reserve = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     feasible = np.zeros(n, dtype=bool)
-    if ok.any():
+    rows = np.flatnonzero(ok)
+    if rows.size:
+        key = np.hstack([np.round(states[rows, :21] / STATE_RESOLUTION), states[rows, 21:]])
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        order = np.argsort(first)  # distinct states in order of first appearance
+        distinct = rows[first[order]]
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        copy = rank[inverse.ravel()]  # each valid sample → its distinct state
         analysis = model.analyse(
-            samples.q[ok],
-            samples.qd[ok],
-            samples.qdd[ok],
+            samples.q[distinct],
+            samples.qd[distinct],
+            samples.qdd[distinct],
             coriolis=s.exercise.coriolis,
             axis=s.knee.compression_axis,
         )
-        force = samples.f_ext[ok]
-        muscles = solve_muscles(analysis, context.muscles, force)
-        shear[ok] = analysis.knee_load(muscles.forces, force).shear_magnitude_N
-        residual[ok] = np.linalg.norm(muscles.residual_torque, axis=1)
-        reserve[ok] = np.abs(muscles.reserve_torque).max(axis=1)
-        feasible[ok] = muscles.feasible
-    return _Physics(shear, residual, reserve, feasible)
+        force = samples.f_ext[distinct]
+        muscles = solve_muscles(analysis, context.muscles, force, trajectory=True)
+        shear[rows] = analysis.knee_load(muscles.forces, force).shear_magnitude_N[copy]
+        residual[rows] = np.linalg.norm(muscles.residual_torque, axis=1)[copy]
+        reserve[rows] = np.abs(muscles.reserve_torque).max(axis=1)[copy]
+        feasible[rows] = muscles.feasible[copy]
+    return Physics(shear, residual, reserve, feasible)
 
 
-def _balance_margins(physics: _Physics, tolerance_N_m: float) -> np.ndarray:
+def _balance_margins(physics: Physics, tolerance_N_m: float) -> np.ndarray:
     """Tolerance minus the unbalanced torque (N·m); at most minus that torque on frames the
     static optimisation reports infeasible, so that their margin is never positive."""
     margins = tolerance_N_m - physics.residual_N_m
@@ -605,6 +645,7 @@ def certify_samples(
     *,
     rate_hz: float,
     recorded_foot: tuple[np.ndarray, np.ndarray] | None = None,
+    physics: Physics | None = None,
 ) -> Certificate:
     """Check every limit of ``envelope`` at every sample of a program.
 
@@ -621,6 +662,9 @@ def certify_samples(
     recorded_foot : tuple of numpy.ndarray, optional
         (n, 3) foot position (m) and velocity (m/s), pelvis frame, as a program file holds
         them; if given, they must match the model's at the samples' joint states.
+    physics : Physics, optional
+        :func:`program_physics` of these very samples, when the caller needs it too (computed
+        here otherwise).
 
     Returns
     -------
@@ -631,7 +675,10 @@ def certify_samples(
     if n < 2:
         raise ConfigError(f"samples: need at least 2, got {n}")
     everywhere = np.arange(n)
-    physics = _physics(samples, context)
+    if physics is None:
+        physics = program_physics(samples, context)
+    elif physics.shear_N.shape != (n,):
+        raise ConfigError(f"physics: expected {n} samples, got {physics.shear_N.shape}")
     force = np.linalg.norm(samples.f_ext, axis=1)
     checks = [
         _limit_check(
@@ -668,7 +715,11 @@ def certify_samples(
     if recorded_foot is not None:
         checks += _file_checks(samples, context.model, recorded_foot, everywhere)
     return Certificate(
-        checks=tuple(checks), rate_hz=float(rate_hz), samples=n, duration_s=float(t[-1] - t[0])
+        checks=tuple(checks),
+        rate_hz=float(rate_hz),
+        samples=n,
+        duration_s=float(t[-1] - t[0]),
+        physics=physics,
     )
 
 

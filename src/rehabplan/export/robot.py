@@ -41,7 +41,7 @@ from rehabplan import __version__
 from rehabplan.errors import ConfigError, SafetyError
 from rehabplan.evaluate import Context
 from rehabplan.export.files import atomic_directory, write_csv, write_json
-from rehabplan.force_design import design_force, solve_muscles
+from rehabplan.force_design import design_force
 from rehabplan.program_io import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
 from rehabplan.safety import (
     Certificate,
@@ -49,6 +49,7 @@ from rehabplan.safety import (
     Envelope,
     ForceProfile,
     certify_samples,
+    program_physics,
     program_samples,
     require_safe,
     sample_times,
@@ -250,22 +251,19 @@ def program_force(loaded: LoadedDesign, context: Context, t: np.ndarray) -> np.n
     interpolated = ForceProfile.from_evaluation(loaded.designed)(t)
     samples = program_samples(loaded.plan, context, t, interpolated)
     s = context.settings
-    analysis = loaded.model.analyse(
-        samples.q,
-        samples.qd,
-        samples.qdd,
-        coriolis=s.exercise.coriolis,
-        axis=s.knee.compression_axis,
-    )
-    shear = analysis.knee_load(
-        solve_muscles(analysis, context.muscles, interpolated).forces, interpolated
-    ).shear_magnitude_N
-    excess = shear - s.limits.knee_shear_N
+    excess = program_physics(samples, context).shear_N - s.limits.knee_shear_N
     rows = np.flatnonzero((excess > 0.0) & (excess <= EXPORT_CORRECTION_N))
     force = interpolated.copy()
     if rows.size:
+        analysis = loaded.model.analyse(
+            samples.q[rows],
+            samples.qd[rows],
+            samples.qdd[rows],
+            coriolis=s.exercise.coriolis,
+            axis=s.knee.compression_axis,
+        )
         design = design_force(
-            analysis.take(rows),
+            analysis,
             context.muscles,
             interpolated[rows],
             s.limits.knee_shear_N,

@@ -37,7 +37,8 @@ and re-certified against the design; with either, the robot program is first cer
 at them (:func:`~rehabplan.export.robot.export_robot`, defaults 200 Hz and the default base
 pose) and written with the ROS files.  Every file is written all-or-nothing.  The joint states
 are the plan at the file's times, exactly as the certificate recomputes them; the knee shear is
-computed at those samples by the same functions as the certificate's.
+the one the certificate checked at those samples (:attr:`~rehabplan.safety.Certificate.physics`),
+not computed a second time.
 
 Messages are encoded by :class:`~rehabplan.export.ros_cdr.CdrBatch` (the bytes of
 ``mcap_ros2``'s encoder, which takes about 100 µs a message against under 1 µs;
@@ -71,7 +72,6 @@ from rehabplan.export.robot import (
 from rehabplan.export.ros_cdr import HEADER, CdrBatch
 from rehabplan.export.ros_messages import definition
 from rehabplan.export.urdf import BASE, JOINT_NAMES, LegUrdf, build_urdf
-from rehabplan.force_design import solve_muscles
 from rehabplan.program_io import PROGRAM_FILE, LoadedDesign
 from rehabplan.safety import Certificate, program_samples, require_safe
 
@@ -319,31 +319,6 @@ def write_mcap(
     return {topic: len(m) for topic, m in per_sample.items()} | dict.fromkeys(once, 1)
 
 
-def knee_shear(
-    loaded: LoadedDesign,
-    context: Context,
-    q: np.ndarray,
-    qd: np.ndarray,
-    qdd: np.ndarray,
-    force: np.ndarray,
-) -> np.ndarray:
-    """(n,) ‖knee shear‖ (N) at program samples, as the certificate computes it.
-
-    Parameters
-    ----------
-    q, qd, qdd : numpy.ndarray
-        (n, 7) joint states (rad, rad/s, rad/s²).
-    force : numpy.ndarray
-        (n, 3) robot force, pelvis frame (N).
-    """
-    s = loaded.settings
-    analysis = loaded.model.analyse(
-        q, qd, qdd, coriolis=s.exercise.coriolis, axis=s.knee.compression_axis
-    )
-    muscles = solve_muscles(analysis, context.muscles, force)
-    return analysis.knee_load(muscles.forces, force).shear_magnitude_N
-
-
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -426,7 +401,9 @@ def export_ros(
         base = program.base_pose
         force = base.vectors_to_pelvis(program.force_N)
         samples = program_samples(loaded.plan, context, program.time_s, force)
-        shear = knee_shear(loaded, context, samples.q, samples.qd, samples.qdd, force)
+        if certificate.physics is None:  # not expected: the certificate computed it
+            raise ModelError("the program's certificate holds no knee shear; nothing written")
+        shear = certificate.physics.shear_N
         urdf = build_urdf(loaded.model, base)
         (tmp / URDF_FILE).write_text(urdf.to_xml(), encoding="utf-8")
         stream = RosStream(
