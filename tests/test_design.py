@@ -212,3 +212,5 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert polish["evaluations"] <= 40 + 24  # the last batch of 2n = 24 may overshoot
     assert search["convergence"]["converged"] is False  # one run: no restart to confirm it
     assert all(f["feasible_dense"] for f in search["finalists"])
+    rate = search["rate_certificate"]  # recorded whether or not this coarse design passes it
+    assert rate["rate_hz"] == 2000.0 and rate["passed"] == (rate["failed"] == [])

@@ -12,8 +12,10 @@ design fails between two samples.  Every plan feasible there whose E would put i
 :data:`FINALISTS` best is evaluated again, with its force redesigned, on the program's grid
 (``exercise.samples_per_cycle``), and the optimiser is told that E and violation
 (:class:`DesignProblem`); the best densely feasible finalist becomes the program (polished
-first when the optimiser is CMA-ES).  ``program.json`` records the convergence evidence
-(:func:`search_evidence`).
+first when the optimiser is CMA-ES), provided that it can be exported at every robot rate
+(:func:`~rehabplan.rate_certificate.first_certified`; otherwise the next one).
+``program.json`` records the convergence evidence (:func:`search_evidence`) and that
+design-time certificate (``rate_certificate``).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from rehabplan.evaluate import Context, Evaluation, evaluate_conventional, evalu
 from rehabplan.model.leg import LegModel, build_model
 from rehabplan.plan import Plan, PlanSpace, plan_space
 from rehabplan.program import Program
+from rehabplan.rate_certificate import certificate_record, first_certified
 from rehabplan.search import (
     CMAES,
     Algorithm,
@@ -204,9 +207,9 @@ def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Ter
 
 def _densely_feasible(
     problem: DesignProblem, result: SearchResult, model: LegModel, settings: Settings
-) -> tuple[Evaluation, list[dict[str, object]]]:
-    """The best finalist feasible on the dense grid (the search's best plan when none was
-    feasible on the coarse grid), and each finalist's E on both grids;
+) -> tuple[list[Evaluation], list[dict[str, object]]]:
+    """The finalists feasible on the dense grid, best first (the search's best plan when none
+    was feasible on the coarse grid), and each finalist's E on both grids;
     :class:`InfeasibleError` when none is feasible densely."""
     if len(problem.finalists.x):
         finalists, coarse = problem.finalists.x, problem.finalists.coarse_fitness
@@ -223,7 +226,7 @@ def _densely_feasible(
             }
             for e_coarse, e in zip(coarse, evaluations, strict=True)
         ]
-        return max(feasible, key=lambda e: e.indices.E), grids
+        return sorted(feasible, key=lambda e: -e.indices.E), grids
     detail = ", ".join(
         f"{k} (margin {v:.4g})" for k, v in evaluations[0].failed_constraints().items()
     )
@@ -406,11 +409,16 @@ def design(
     result: SearchResult = search(
         problem, algorithm, seed=seed, termination=termination, callback=callback
     )
-    evaluation, finalists = _densely_feasible(problem, result, model, settings)
+    candidates, finalists = _densely_feasible(problem, result, model, settings)
+    evaluation, certificate = first_certified(candidates, model, settings)
     evidence = search_evidence(result, finalists)
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
-        evaluation, evidence["polish"] = _polished(evaluation, problem.space, model, settings)
+        polished, evidence["polish"] = _polished(evaluation, problem.space, model, settings)
+        if polished is not evaluation:
+            evaluation, certificate = first_certified([polished, evaluation], model, settings)
+        evidence["polish"]["kept"] = evaluation is polished
         evidence["convergence"] = convergence(evidence)
+    evidence["rate_certificate"] = certificate_record(certificate)
     return Program.create(
         patient=patient,
         settings=settings,

@@ -312,6 +312,14 @@ class LimitCheck:
         )
 
 
+def limit_check(
+    name: str, unit: str, limit: float, margins: np.ndarray, time_s: np.ndarray
+) -> LimitCheck:
+    """A check from per-sample ``margins`` (≥ 0 satisfied; non-finite fails) at samples of
+    times ``time_s`` (s), for a limit a caller adds to the certificate's."""
+    return _limit_check(name, unit, limit, margins, time_s, np.arange(np.size(time_s)))
+
+
 @dataclass(frozen=True, eq=False)
 class Physics:
     """The model's load at every sample of a program (what the certificate checks).

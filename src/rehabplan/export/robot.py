@@ -41,15 +41,13 @@ from rehabplan import __version__
 from rehabplan.errors import ConfigError, SafetyError
 from rehabplan.evaluate import Context
 from rehabplan.export.files import atomic_directory, write_csv, write_json
-from rehabplan.force_design import design_force
 from rehabplan.program_io import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
+from rehabplan.rate_certificate import export_force
 from rehabplan.safety import (
     Certificate,
     ContinuityLimits,
     Envelope,
-    ForceProfile,
     certify_samples,
-    program_physics,
     program_samples,
     require_safe,
     sample_times,
@@ -234,46 +232,13 @@ def _read_table(path: Path) -> np.ndarray:
     return data
 
 
-EXPORT_CORRECTION_N = 5.0
-"""Largest knee-shear excess (N) at a program sample that the export corrects; a larger one
-means the design itself is wrong, and the certificate refuses the program."""
-
-
 def program_force(loaded: LoadedDesign, context: Context, t: np.ndarray) -> np.ndarray:
-    """(n, 3) robot force (N, pelvis frame) at the program's sample times ``t`` (s).
-
-    The design's force interpolated there (:class:`~rehabplan.safety.ForceProfile`).  Where the
-    muscles redistribute between two design samples, a blend of two admissible forces can
-    exceed the knee-shear limit by a few newtons; at such a sample (excess at most
-    :data:`EXPORT_CORRECTION_N`) the design's own force correction is run with no margin, which
-    brings it to the limit.  The other samples keep the interpolated force, and the
-    certificate then checks every sample."""
-    interpolated = ForceProfile.from_evaluation(loaded.designed)(t)
-    samples = program_samples(loaded.plan, context, t, interpolated)
-    s = context.settings
-    excess = program_physics(samples, context).shear_N - s.limits.knee_shear_N
-    rows = np.flatnonzero((excess > 0.0) & (excess <= EXPORT_CORRECTION_N))
-    force = interpolated.copy()
-    if rows.size:
-        analysis = loaded.model.analyse(
-            samples.q[rows],
-            samples.qd[rows],
-            samples.qdd[rows],
-            coriolis=s.exercise.coriolis,
-            axis=s.knee.compression_axis,
-        )
-        design = design_force(
-            analysis,
-            context.muscles,
-            interpolated[rows],
-            s.limits.knee_shear_N,
-            max_force_N=s.robot.max_force_N,
-            margin_N=0.0,
-            max_update_steps=s.robot.max_update_steps,
-            max_exact_steps=s.robot.max_exact_steps,
-        )
-        force[rows] = design.f_ext
-    return force
+    """(n, 3) robot force (N, pelvis frame) at the program's sample times ``t`` (s): the
+    design's force interpolated there and corrected to the knee-shear limit at samples whose
+    excess is at most :data:`~rehabplan.rate_certificate.EXPORT_CORRECTION_N`
+    (:func:`~rehabplan.rate_certificate.export_force`); the certificate then checks every
+    sample."""
+    return export_force(loaded.designed, context, t)[0]
 
 
 def _program_columns(
