@@ -2,16 +2,17 @@
 
 The program is the tests' hand-built one (standard adult, hip 0→30°, knee 0→40°, T = 6 s,
 shear limit 66 N; ``tests/test_safety_export.py``): its period is a whole number of 1 kHz
-samples, so ten cycles are exactly 60 s and every cycle is certified like the first.  (The
-demo's program, T = 9.433 s, is refused by ``export robot`` at 1 kHz over 7 cycles: at phases
-its 200 Hz certificate never sampled, 8 samples exceed the shear limit by up to 0.45 N and 7
-the force step rate.)  It is certified as a robot program at 1 kHz over ten cycles
-(``export_robot``: the baseline, measured in the same run), then exported with
-:func:`rehabplan.export.ros.export_ros` (read back, SHA-256 checked and re-certified, knee shear
-at every sample, URDF, MCAP).  The ROS writing (URDF, encoding, MCAP file) is also timed on its
-own.  A second baseline in the same run: ``mcap_ros2``'s per-message encoder on 3000
-``PoseStamped`` messages, against the batch encoder on the same messages.  Wall-clock and CPU
-times are both given: the machine is shared.  Writes ``benchmarks/results/ros.md`` and prints it.
+samples, so ten cycles are exactly 60 s and every cycle repeats the first one's states, which
+the certificate evaluates once (:func:`rehabplan.safety.program_physics`).  It is certified as a
+robot program at 1 kHz over ten cycles (``export_robot``: the baseline, measured in the same
+run), then exported with :func:`rehabplan.export.ros.export_ros` (read back, SHA-256 checked,
+re-certified, the certificate's knee shear published, URDF, MCAP).  The ROS writing (URDF,
+encoding, MCAP file) is also timed on its own.  The same export is timed for the same motion
+with T = 6.0005 s, whose cycles do not repeat the first one's samples (every state distinct):
+the cost of a program with no repeated state.  A second baseline in the same run: ``mcap_ros2``'s
+per-message encoder on 3000 ``PoseStamped`` messages, against the batch encoder on the same
+messages.  Wall-clock and CPU times are both given: the machine is shared.  Writes
+``benchmarks/results/ros.md`` and prints it.
 
 Usage: ``python benchmarks/bench_ros.py [DESIGN_DIR]`` (default: the hand-built program).
 """
@@ -65,11 +66,24 @@ def _timed(fn, *args, **kwargs):
     return value, (time.perf_counter() - wall, time.process_time() - cpu)
 
 
-def _design(folder: Path) -> None:
+NON_REPEATING_PERIOD_S = 6.0005
+"""Period (s) of the variant whose cycles do not repeat the first one's 1 kHz samples."""
+
+
+def _design(folder: Path, period_s: float = 6.0) -> None:
     sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
     from test_safety_export import hand_built_program
 
-    write_program_outputs(hand_built_program(), folder, figures=False)
+    write_program_outputs(hand_built_program(period_s=period_s), folder, figures=False)
+
+
+def _export_time(folder: Path) -> tuple[int, tuple[float, float]]:
+    """Samples and (wall, CPU) seconds of ``export ros`` of a 60 s program at 1 kHz of the
+    design in ``folder`` (its robot program written first, untimed)."""
+    loaded = load_design(folder)
+    export_robot(loaded, rate_hz=RATE_HZ, cycles=math.ceil(DURATION_S / loaded.plan.period))
+    result, times = _timed(export_ros, loaded)
+    return result.samples, times
 
 
 def _reference_encoder(t_ns: np.ndarray, position: np.ndarray) -> float:
@@ -127,6 +141,9 @@ def main() -> None:
         counts, t_write = _timed(write_ros)
         result, t_export = _timed(export_ros, loaded)
         size_mb = (folder / MCAP_FILE).stat().st_size / 1e6
+        variant = Path(tmp) / "variant"
+        _design(variant, NON_REPEATING_PERIOD_S)
+        n_variant, t_variant = _export_time(variant)
         t_ns = time_ns(program.time_s[:REFERENCE_SAMPLES])
         t_reference = _reference_encoder(t_ns, program.position_m[:REFERENCE_SAMPLES])
         _, (t_batch, _) = _timed(
@@ -156,15 +173,20 @@ def main() -> None:
                 ("`export ros`'s ROS writing alone (URDF, CDR encoding, MCAP file)", t_write),
             )
         ),
+        f"| `export ros`, whole, T = {NON_REPEATING_PERIOD_S} s ({n_variant} samples, no cycle "
+        f"repeats the first) | {t_variant[0]:.2f} | {t_variant[1]:.2f} | "
+        f"{1e6 * t_variant[1] / n_variant:.0f} |",
         "",
-        f"Target: the export under {TARGET_S:g} s. The ROS writing takes {t_write[1]:.2f} s of CPU "
-        f"({t_write[0]:.2f} s wall on the shared machine), "
-        f"{'within' if t_write[1] < TARGET_S else 'over'} the target; nine tenths of it (cProfile) is "
-        "the `mcap` writer's per-message Python work (about 10 µs per message, 300 000 messages). "
-        f"The whole export takes {t_export[1]:.1f} s of CPU, "
-        f"{'within' if t_export[1] < TARGET_S else 'over'} the target: re-certifying the "
-        "program and computing its knee shear run the muscle force distribution at every one "
-        "of its samples, twice (the cost of `export robot`'s own certificate, the baseline).",
+        f"Target: the export under {TARGET_S:g} s. The whole export takes {t_export[1]:.2f} s "
+        f"of CPU ({t_export[0]:.2f} s wall on the shared machine), "
+        f"{'within' if t_export[1] < TARGET_S else 'over'} the target. The certificate's "
+        "physics (inverse dynamics, muscle force distribution, knee load) runs once, on the "
+        "6001 distinct states of the ten repeated cycles, and its knee shear is the one "
+        "published; the ROS writing, mostly the `mcap` writer's per-message Python work (about "
+        f"8 µs a message, {messages} messages), takes {t_write[1]:.2f} s of it. A 60 s program "
+        f"whose cycles repeat no state costs {t_variant[1]:.1f} s of CPU, "
+        f"{'within' if t_variant[1] < TARGET_S else 'over'} the target: there the physics "
+        "runs at every sample.",
         "",
         f"Encoder baseline ({REFERENCE_SAMPLES} `PoseStamped` messages, same run): "
         f"`mcap_ros2` per-message encoder {1e6 * t_reference / REFERENCE_SAMPLES:.1f} µs/message "

@@ -208,7 +208,10 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     search = runs[0].to_dict()["search"]
     polish = search["polish"]
     assert polish["E_polished"] >= polish["E_unpolished"]
-    assert runs[0].designed.indices.E == pytest.approx(polish["E_polished"], rel=1e-9)
+    # the polished plan is kept unless it fails the rate certificate that the start passes
+    kept = polish["E_polished"] if polish["kept"] else polish["E_unpolished"]
+    assert runs[0].designed.indices.E == pytest.approx(kept, rel=1e-9)
+    assert polish["kept"] or search["rate_certificate"]["passed"]
     assert polish["evaluations"] <= 40 + 24  # the last batch of 2n = 24 may overshoot
     assert search["convergence"]["converged"] is False  # one run: no restart to confirm it
     assert all(f["feasible_dense"] for f in search["finalists"])

@@ -55,17 +55,18 @@ motions tried; at 66 N the eq. 7 update is active on 30 % of the frames (force 9
 profile the certificate interpolates varies."""
 
 
-def hand_built_program(settings: Settings | None = None) -> Program:
-    """Hip 0→30°, knee 0→40°, T = 6 s, initial force 20 N rotated ry = 45°."""
+def hand_built_program(settings: Settings | None = None, period_s: float = 6.0) -> Program:
+    """Hip 0→30°, knee 0→40°, T = 6 s (or ``period_s``, the rise at its half), initial force
+    20 N rotated ry = 45°."""
     settings = settings or Settings(limits=LimitSettings(knee_shear_N=HAND_SHEAR_LIMIT_N))
     model = rp.build_model(PATIENT)
     plan = Plan(
         joints=("hip_flexion", "knee_flexion"),
         alpha=np.array([30.0, 40.0]) * DEG,
-        t1=np.array([3.0, 3.0]),
+        t1=np.full(2, period_s / 2.0),
         d1=np.zeros(2),
         d2=np.zeros(2),
-        period=6.0,
+        period=period_s,
         force_N=20.0,
         force_rz=0.0,
         force_ry=45.0 * DEG,
