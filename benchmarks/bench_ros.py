@@ -8,7 +8,7 @@ robot program at 1 kHz over ten cycles (``export_robot``: the baseline, measured
 run), then exported with :func:`rehabplan.export.ros.export_ros` (read back, SHA-256 checked,
 re-certified, the certificate's knee shear published, URDF, MCAP).  The ROS writing (URDF,
 encoding, MCAP file) is also timed on its own.  The same export is timed for the same motion
-with T = 6.0005 s, whose cycles do not repeat the first one's samples (every state distinct):
+with T = 6.000123 s, whose cycles do not repeat the first one's samples (every state distinct):
 the cost of a program with no repeated state.  A second baseline in the same run: ``mcap_ros2``'s
 per-message encoder on 3000 ``PoseStamped`` messages, against the batch encoder on the same
 messages.  Wall-clock and CPU times are both given: the machine is shared.  Writes
@@ -66,7 +66,7 @@ def _timed(fn, *args, **kwargs):
     return value, (time.perf_counter() - wall, time.process_time() - cpu)
 
 
-NON_REPEATING_PERIOD_S = 6.0005
+NON_REPEATING_PERIOD_S = 6.000123
 """Period (s) of the variant whose cycles do not repeat the first one's 1 kHz samples."""
 
 

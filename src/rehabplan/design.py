@@ -13,9 +13,10 @@ design fails between two samples.  Every plan feasible there whose E would put i
 (``exercise.samples_per_cycle``), and the optimiser is told that E and violation
 (:class:`DesignProblem`); the best densely feasible finalist becomes the program (polished
 first when the optimiser is CMA-ES), provided that it can be exported at every robot rate
-(:func:`~rehabplan.rate_certificate.first_certified`; otherwise the next one).
-``program.json`` records the convergence evidence (:func:`search_evidence`) and that
-design-time certificate (``rate_certificate``).
+(:func:`~rehabplan.rate_certificate.first_certified`: otherwise the second best, and if that
+fails too, the best with its failure recorded; a polished plan that fails where the unpolished
+one passes is not kept).  ``program.json`` records the convergence evidence
+(:func:`search_evidence`) and that design-time certificate (``rate_certificate``).
 """
 
 from __future__ import annotations
@@ -413,10 +414,10 @@ def design(
     evaluation, certificate = first_certified(candidates, model, settings)
     evidence = search_evidence(result, finalists)
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
-        polished, evidence["polish"] = _polished(evaluation, problem.space, model, settings)
+        polished, record = _polished(evaluation, problem.space, model, settings)
         if polished is not evaluation:
             evaluation, certificate = first_certified([polished, evaluation], model, settings)
-        evidence["polish"]["kept"] = evaluation is polished
+        evidence["polish"] = record | {"kept": evaluation is polished}
         evidence["convergence"] = convergence(evidence)
     evidence["rate_certificate"] = certificate_record(certificate)
     return Program.create(
