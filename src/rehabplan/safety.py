@@ -50,6 +50,8 @@ from rehabplan.units import DEG
 RESIDUAL_TOLERANCE_N_M = 1e-6
 """Largest torque (norm over DOFs, N·m) the muscles may leave unbalanced: rounding level, the
 threshold :mod:`rehabplan.evaluate` uses for its ``muscle_torque_residual_N_m`` margin."""
+PHYSICS_CHUNK = 2048
+"""States the model evaluates at once (the arrays of a chunk stay in the processor's cache)."""
 STATE_RESOLUTION = 1e-12
 """Joint states (rad, rad/s, rad/s²) closer than this, with the same force, are one state to
 :func:`program_physics`."""
@@ -515,7 +517,7 @@ def program_physics(samples: ProgramSamples, context: Context) -> Physics:
     :data:`STATE_RESOLUTION` (rad, rad/s, rad/s²; the plan at ``t`` and ``t + T`` differs by
     the rounding of ``t mod T``, about 1e-15, far below the static optimisation's tolerance).
     The distinct states are solved in time order, warm-started from their neighbours
-    (``trajectory``), which changes only the speed.
+    (``trajectory``), in chunks of :data:`PHYSICS_CHUNK`, which changes only the speed.
     """
     model, s = context.model, context.settings
     n = samples.time_s.size
@@ -534,19 +536,28 @@ def program_physics(samples: ProgramSamples, context: Context) -> Physics:
         rank = np.empty_like(order)
         rank[order] = np.arange(order.size)
         copy = rank[inverse.ravel()]  # each valid sample → its distinct state
-        analysis = model.analyse(
-            samples.q[distinct],
-            samples.qd[distinct],
-            samples.qdd[distinct],
-            coriolis=s.exercise.coriolis,
-            axis=s.knee.compression_axis,
-        )
-        force = samples.f_ext[distinct]
-        muscles = solve_muscles(analysis, context.muscles, force, trajectory=True)
-        shear[rows] = analysis.knee_load(muscles.forces, force).shear_magnitude_N[copy]
-        residual[rows] = np.linalg.norm(muscles.residual_torque, axis=1)[copy]
-        reserve[rows] = np.abs(muscles.reserve_torque).max(axis=1)[copy]
-        feasible[rows] = muscles.feasible[copy]
+        values = np.empty((distinct.size, 4))
+        for start in range(0, distinct.size, PHYSICS_CHUNK):
+            part = distinct[start : start + PHYSICS_CHUNK]
+            analysis = model.analyse(
+                samples.q[part],
+                samples.qd[part],
+                samples.qdd[part],
+                coriolis=s.exercise.coriolis,
+                axis=s.knee.compression_axis,
+            )
+            force = samples.f_ext[part]
+            muscles = solve_muscles(analysis, context.muscles, force, trajectory=True)
+            values[start : start + part.size] = np.column_stack(
+                [
+                    analysis.knee_load(muscles.forces, force).shear_magnitude_N,
+                    np.linalg.norm(muscles.residual_torque, axis=1),
+                    np.abs(muscles.reserve_torque).max(axis=1),
+                    muscles.feasible,
+                ]
+            )
+        shear[rows], residual[rows], reserve[rows] = values[copy, :3].T
+        feasible[rows] = values[copy, 3] > 0.5
     return Physics(shear, residual, reserve, feasible)
 
 
