@@ -12,8 +12,11 @@ design fails between two samples.  Every plan feasible there whose E would put i
 :data:`FINALISTS` best is evaluated again, with its force redesigned, on the program's grid
 (``exercise.samples_per_cycle``), and the optimiser is told that E and violation
 (:class:`DesignProblem`); the best densely feasible finalist becomes the program (polished
-first when the optimiser is CMA-ES).  ``program.json`` records the convergence evidence
-(:func:`search_evidence`).
+first when the optimiser is CMA-ES), provided that it can be exported at every robot rate
+(:func:`~rehabplan.rate_certificate.first_certified`: otherwise the second best, and if that
+fails too, the best with its failure recorded; a polished plan that fails where the unpolished
+one passes is not kept).  ``program.json`` records the convergence evidence
+(:func:`search_evidence`) and that design-time certificate (``rate_certificate``).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from rehabplan.evaluate import (
 from rehabplan.model.leg import LegModel, build_model
 from rehabplan.plan import Plan, PlanSpace, plan_space
 from rehabplan.program import Program
+from rehabplan.rate_certificate import certificate_record, first_certified
 from rehabplan.search import (
     CMAES,
     Algorithm,
@@ -219,10 +223,10 @@ def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Ter
 
 def _densely_feasible(
     problem: DesignProblem, result: SearchResult, model: LegModel, settings: Settings
-) -> tuple[Evaluation, list[dict[str, object]]]:
-    """The best finalist feasible on the dense grid (the search's best plan when none was
-    feasible on the coarse grid), and on the robust scenarios if any, and each finalist's E on
-    both grids; :class:`InfeasibleError` when none is feasible densely."""
+) -> tuple[list[Evaluation], list[dict[str, object]]]:
+    """The finalists feasible on the dense grid (and on the robust scenarios, if any), best
+    first (the search's best plan when none was feasible on the coarse grid), and each
+    finalist's E on both grids; :class:`InfeasibleError` when none is feasible densely."""
     if len(problem.finalists.x):
         finalists, coarse = problem.finalists.x, problem.finalists.coarse_fitness
     else:
@@ -243,7 +247,7 @@ def _densely_feasible(
             }
             for e_coarse, e in zip(coarse, evaluations, strict=True)
         ]
-        return max(feasible, key=lambda e: e.indices.E), grids
+        return sorted(feasible, key=lambda e: -e.indices.E), grids
     detail = ", ".join(
         f"{k} (margin {v:.4g})" for k, v in evaluations[0].failed_constraints().items()
     )
@@ -440,13 +444,16 @@ def design(
     result: SearchResult = search(
         problem, algorithm, seed=seed, termination=termination, callback=callback
     )
-    evaluation, finalists = _densely_feasible(problem, result, model, settings)
+    candidates, finalists = _densely_feasible(problem, result, model, settings)
+    evaluation, certificate = first_certified(candidates, model, settings)
     evidence = search_evidence(result, finalists)
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
-        evaluation, evidence["polish"] = _polished(
-            evaluation, problem.space, model, settings, problem.robust
-        )
+        polished, record = _polished(evaluation, problem.space, model, settings, problem.robust)
+        if polished is not evaluation:
+            evaluation, certificate = first_certified([polished, evaluation], model, settings)
+        evidence["polish"] = record | {"kept": evaluation is polished}
         evidence["convergence"] = convergence(evidence)
+    evidence["rate_certificate"] = certificate_record(certificate)
     scenarios = Scenarios.build(model, settings, seed)
     if scenarios is not None:
         evidence["robust"] = scenarios.record(evaluation)

@@ -138,7 +138,6 @@ def evaluate_sample(program: Program, spread: Spreads, z: np.ndarray) -> SampleR
             program.envelope,
             rate_hz=program.rate_hz,
             geometry=program.geometry,
-            trajectory=True,
         )
     except (RehabPlanError, FloatingPointError, np.linalg.LinAlgError):
         inf = float("inf")
