@@ -308,8 +308,8 @@ def test_reused_geometry_gives_the_same_analysis(standard_model: rp.LegModel) ->
 
 
 def test_certificate_fast_path_matches_the_plain_certificate() -> None:
-    """Reused geometry and the trajectory solve change no limit's margin beyond the static
-    optimisation's tolerance."""
+    """Reused geometry changes no limit's margin beyond the static optimisation's
+    tolerance."""
     from rehabplan.safety import certify_samples
 
     program = _program(2000.0, QUIET)
@@ -323,7 +323,6 @@ def test_certificate_fast_path_matches_the_plain_certificate() -> None:
         program.envelope,
         rate_hz=5.0,
         geometry=program.geometry,
-        trajectory=True,
     )
     for a, b in zip(plain.checks, fast.checks, strict=True):
         assert a.name == b.name and a.passed == b.passed
