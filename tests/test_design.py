@@ -127,7 +127,7 @@ def test_cli_infeasible_exits_3_and_writes_nothing(
     settings = tmp_path / "strict.toml"
     settings.write_text(
         QUICK_TOML
-        + "[limits]\nknee_shear_N = 0.6\n[robot]\nshear_margin_N = 0.5\nmax_force_N = 5.0\n"
+        + "[limits]\nknee_shear_N = 0.6\n[robot]\nshear_margin_N = 0.5\nonline_margin_N = 0.0\nmax_force_N = 5.0\n"
     )
     out = tmp_path / "design"
     assert main(["design", "--settings", str(settings), "--seed", "0", "--out", str(out)]) == 3

@@ -7,6 +7,7 @@ limits, the least-norm force step)."""
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from hypothesis import strategies as st
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.design import design
-from rehabplan.evaluate import Context
+from rehabplan.evaluate import Context, evaluate
 from rehabplan.force_design import solve_muscles
 from rehabplan.online import (
     SCENARIOS,
@@ -39,7 +40,8 @@ from rehabplan.online import (
     plan_stop,
     simulate,
 )
-from rehabplan.online.shear import min_norm_step
+from rehabplan.online.corrector import STOPPING
+from rehabplan.online.shear import min_norm_step, relaxed_hold_force
 from rehabplan.outputs import write_program_outputs
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
@@ -66,9 +68,16 @@ HOLD_S = 1.0
 TABLE_TOLERANCE_N = 0.5
 """Largest difference between the tabulated shear model and the full model (N); the corrector
 keeps ``shear_margin_N`` = 2 N of room for it."""
+ACTUAL_TOLERANCE_N = 2.0
+"""How far over the limit the simulated leg's own knee shear may go outside a perturbation
+(N): the leg lags the commanded state, and the tabulated model's own error."""
 OFF_PROGRAM_TOLERANCE_N = 1.0
 """The same over random states of the whole grid, far from the program (N): the multilinear
 interpolation's error grows with the distance from the program's states and with the shear."""
+OFF_PROGRAM_RELATIVE = 0.02
+"""... or 2 % of the shear where that is more: the interpolation error is relative to the
+curvature of the tabulated terms, which grows with the load (2.6 N at 135 N of shear, far above
+the limit where the corrector would stop anyway)."""
 
 
 @pytest.fixture(scope="module")
@@ -93,9 +102,24 @@ def runs(program, knee):
     kw = dict(start_s=START_S, knee=knee)
     perturbed = [s for s in scenarios if s.kind is not Kind.FAULT]
     faulted = [s for s in scenarios if s.kind is Kind.FAULT]
+    kw["actual_shear"] = True
     logs = simulate(program.designed, program.model, program.settings, perturbed, PERTURBED_S, **kw)
     logs += simulate(program.designed, program.model, program.settings, faulted, FAULTED_S, **kw)
     return {log.scenario.name: log for log in logs}
+
+
+SPRING_BACK_S = 0.4
+"""Time after a disturbance ends while the leg, pushed off the blend it follows, springs back
+to it (s): the simulated shear then still exceeds the limit (up to ~40 N after a sudden
+flexion), not counted as settled."""
+
+
+def _settled(log) -> np.ndarray:
+    """Steps outside the scenario's disturbance and the leg's spring-back after it, and
+    outside the deceleration of a stop (the robot stiffening while the leg still moves)."""
+    s = log.scenario
+    outside = (log.time_s < s.onset_s) | (log.time_s > s.end_s + SPRING_BACK_S)
+    return outside & np.array([x is not State.SAFE_STOP for x in log.state])
 
 
 def reference_shear(
@@ -144,9 +168,11 @@ def test_commanded_state_shear_is_within_the_limit_unless_stopping(
     (every 10th cycle) under the commanded force."""
     log = runs[name]
     limit = program.settings.limits.knee_shear_N
-    moving = np.array([s not in (State.SAFE_STOP, State.HOLDING) for s in log.state])
+    moving = np.array([s not in STOPPING for s in log.state])
     assert moving[0] and np.all(log.knee_shear_command_N[moving] <= limit)
     assert np.all(np.isnan(log.knee_shear_command_N[~moving]))
+    # the simulated leg itself, outside the perturbation, holds included
+    assert np.nanmax(log.knee_shear_actual_N[_settled(log)]) <= limit + ACTUAL_TOLERANCE_N
     rows = np.flatnonzero(moving)[::10]
     shear, feasible = reference_shear(
         program,
@@ -194,7 +220,7 @@ def test_nominal_run_tracks_the_program(runs) -> None:
 
 
 @pytest.mark.parametrize("name", [n for n in SCENARIOS if make_scenario(n, 9.0).kind is Kind.FAULT])
-def test_faults_end_in_a_safe_stop_within_bounded_time(runs, name: str) -> None:
+def test_faults_end_in_a_safe_stop_within_bounded_time(runs, program, knee, name: str) -> None:
     log = runs[name]
     s = log.scenario
     stop = log.first_time((State.SAFE_STOP,))
@@ -204,12 +230,24 @@ def test_faults_end_in_a_safe_stop_within_bounded_time(runs, name: str) -> None:
     assert stop < hold <= s.onset_s + HOLD_S
     held = log.time_s >= hold
     assert all(x is State.HOLDING for x in np.array(log.state, dtype=object)[held])
-    assert np.all(log.qd_command[held] == 0.0) and np.all(log.force_command_N[held] == 0.0)
+    assert np.all(log.qd_command[held] == 0.0)
     assert np.ptp(log.q_command[held], axis=0).max() == 0.0
-    # the added force ramps down, never up, during the stop
-    stopping = (log.time_s >= stop) & ~held
-    magnitude = np.linalg.norm(log.force_command_N[stopping], axis=1)
-    assert np.all(np.diff(magnitude) <= 1e-9)
+    # held with a constant force, the relaxed leg's hold (its design is certified there) ...
+    zero = np.zeros(len(log.joints))
+    design = relaxed_hold_force(knee, log.q_command[-1], zero, zero, polish=True)
+    assert design.state is not None and design.shear_N <= program.settings.limits.knee_shear_N
+    assert np.ptp(log.force_command_N[held], axis=0).max() == 0.0
+    assert np.linalg.norm(log.force_command_N[-1]) <= program.settings.robot.max_force_N
+    # ... reached by a linear ramp from the last force: no sudden release
+    stopping = np.flatnonzero((log.time_s >= stop) & ~held)
+    target = log.force_command_N[-1]
+    gap = np.linalg.norm(log.force_command_N[stopping] - target, axis=1)
+    assert np.all(np.diff(gap) <= 1e-9)
+    assert np.abs(np.diff(log.force_command_N[stopping], axis=0)).max() < 1.0
+    # the simulated leg's knee shear stays within the limit through the hold
+    limit = program.settings.limits.knee_shear_N
+    assert np.nanmax(log.knee_shear_actual_N[held]) <= limit + ACTUAL_TOLERANCE_N
+    assert np.isfinite(log.knee_shear_actual_N[held]).all()
     reason = log.events[0].reason
     expected = {
         "sensor_dropout": "NaN",
@@ -230,7 +268,7 @@ def test_a_push_no_force_can_balance_ends_in_a_safe_stop(program, knee) -> None:
     )[0]
     stop = log.first_time((State.SAFE_STOP,))
     assert stop is not None and strong.onset_s < stop < strong.onset_s + 0.5
-    moving = np.array([s not in (State.SAFE_STOP, State.HOLDING) for s in log.state])
+    moving = np.array([s not in STOPPING for s in log.state])
     assert np.all(log.knee_shear_command_N[moving] <= program.settings.limits.knee_shear_N)
     assert np.abs(log.qd_command).max() <= program.settings.limits.max_speed_deg_s * DEG
 
@@ -384,7 +422,9 @@ def test_injected_faults_never_raise_and_end_in_a_safe_stop(
         if k < at:
             assert command.state is State.TRACKING
     assert commands[at].state is State.SAFE_STOP and commands[at].reason
-    assert commands[-1].state is State.HOLDING and np.all(commands[-1].force_N == 0.0)
+    # held with a force no larger than the robot's limit (the relaxed leg's hold)
+    assert commands[-1].state is State.HOLDING
+    assert np.linalg.norm(commands[-1].force_N) <= program.settings.robot.max_force_N
     assert all(
         np.all(np.isfinite(c.foot_position_m)) and np.all(np.isfinite(c.force_N)) for c in commands
     )
@@ -478,6 +518,28 @@ def test_knee_shear_model_matches_the_full_evaluation_of_the_program(program, kn
         )
 
 
+def test_knee_shear_model_applies_the_programs_recruitment_floors(program) -> None:
+    """With a co-contraction floor the run-time model's shear is the full evaluation's under
+    the same floors, and differs from the paper's recruitment (the floors are not ignored)."""
+    settings = settings_from_dict(
+        {**program.settings.to_dict(), "muscles": {"recruitment": "co_contraction"}}
+    )
+    ev = evaluate(program.designed.plan, program.model, settings)
+    floored = KneeShearModel(KneeTable.build(ev, program.model, settings), program.model, settings)
+    joints = [program.model.dof_names.index(j) for j in ev.plan.joints]
+    moved = 0.0
+    for i in range(0, ev.q.shape[0], 4):
+        state = floored.evaluate(ev.q[i, joints], ev.qd[i, joints], ev.qdd[i, joints], ev.f_ext[i])
+        assert state is not None
+        np.testing.assert_allclose(
+            state.shear_N, ev.knee.shear_N[i], rtol=0, atol=TABLE_TOLERANCE_N
+        )
+        moved = max(
+            moved, float(np.abs(ev.knee.shear_N[i] - program.designed.knee.shear_N[i]).max())
+        )
+    assert moved > 5 * TABLE_TOLERANCE_N
+
+
 def test_knee_shear_model_matches_solve_muscles_off_the_program(program, knee) -> None:
     """Random states over the tabulated grid and random forces: the shear, and its force slope
     against central differences of the full chain."""
@@ -500,7 +562,8 @@ def test_knee_shear_model_matches_solve_muscles_off_the_program(program, knee) -
         if lean[i] is None:
             continue
         checked += 1
-        assert abs(lean[i].magnitude_N - shear[i]) <= OFF_PROGRAM_TOLERANCE_N
+        allowed = max(OFF_PROGRAM_TOLERANCE_N, OFF_PROGRAM_RELATIVE * shear[i])
+        assert abs(lean[i].magnitude_N - shear[i]) <= allowed, (i, shear[i])
     assert checked >= n // 2
     # the slope, including the muscles' response, against the same model's finite differences
     i = next(i for i in range(n) if lean[i] is not None)
@@ -641,7 +704,10 @@ def test_cli_simulate_writes_the_log_and_the_figure(
         str(out),
     ]
     assert main(args) == 0
-    assert "safe_stop" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "safe_stop" in err
+    peak = re.search(r"peak simulated knee shear after the stop ([0-9.]+) N", err)
+    assert peak is not None
     log = out / "simulation_stop_request.csv"
     assert {p.name for p in out.iterdir()} == {log.name, "simulation_stop_request.png"}
     lines = log.read_text().splitlines()
@@ -653,12 +719,21 @@ def test_cli_simulate_writes_the_log_and_the_figure(
         "force_measured_z_N",
         "knee_shear_command_N",
         "knee_shear_actual_N",
+        "plate_moment_z_N_m",
     ):
         assert column in header
     assert len(lines) == 1 + 600
     states = [line.split(",")[1] for line in lines[1:]]
     assert states[0] == "tracking" and states[-1] == "holding" and "safe_stop" in states
     assert (out / "simulation_stop_request.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the printed peak is the log's own, over the stop and the hold
+    shear = header.index("knee_shear_actual_N")
+    after = [
+        float(line.split(",")[shear])
+        for line in lines[1:]
+        if line.split(",")[1] in {"safe_stop", "holding", "lowering"} and line.split(",")[shear]
+    ]
+    assert float(peak.group(1)) == pytest.approx(max(after), abs=0.05)
 
 
 @pytest.mark.parametrize(
@@ -685,3 +760,282 @@ def test_cli_simulate_needs_a_design_folder(
     assert main(["simulate", str(tmp_path / "missing"), "--scenario", "nominal"]) == 2
     assert "not found; expected the output folder" in capsys.readouterr().err.replace("\n", "")
     assert not (tmp_path / "missing").exists()
+
+
+# ---- the simulated leg's knee reaction: every load it receives -------------------------------
+@pytest.fixture(scope="module")
+def accounted(program, knee):
+    """A spasm and a push (tracking, correcting) and a stop (holding) on the simulated patient,
+    with the simulated leg's own knee shear."""
+    period = program.designed.cycle.period
+    names = ("knee_extensor_spasm", "stop_request", "voluntary_push")
+    scenarios = [make_scenario(n, period, seed=0) for n in names]
+    return simulate(
+        program.designed,
+        program.model,
+        program.settings,
+        scenarios,
+        1.5,
+        start_s=START_S,
+        knee=knee,
+        actual_shear=True,
+    )
+
+
+def _newton_shear(program, log, k: int, forces: np.ndarray) -> np.ndarray:
+    """Knee shear (2,) N at step k by Newton's law on tibia + foot: the centres of mass'
+    accelerations by second differences of their simulated positions (independent of the
+    model's acceleration formulas), the robot's applied force, gravity and the muscles' pulls."""
+    from rehabplan.model.kinematics import points_world
+    from rehabplan.model.leg import split_knee_load
+
+    model, s = program.model, program.settings
+    joints = [model.dof_names.index(j) for j in log.joints]
+    q = np.broadcast_to(np.array(s.exercise.posture_rad()), (3, 7)).copy()
+    q[:, joints] = log.q_actual[k - 1 : k + 2]
+    inertia = model.scaled.inertia
+    bodies = np.array([1, 2])
+    com = points_world(model.pose(q), bodies, inertia.com[bodies])  # (3, 2, 3)
+    dt = float(log.time_s[1] - log.time_s[0])
+    acceleration = (com[2] - 2.0 * com[1] + com[0]) / dt**2
+    analysis = model.analyse(q[1:2], np.zeros((1, 7)), np.zeros((1, 7)))
+    pull = analysis.knee_pull[0]  # (27, 3) right-leg frame, tibia + foot
+    reaction = (
+        np.einsum("b,bi->i", inertia.mass[bodies], acceleration - model.gravity)
+        - log.force_applied_N[k]
+        - forces @ pull
+    )
+    tibia = analysis.tibia_rotation[0].T @ reaction
+    return split_knee_load(tibia[None], model.compression_axis(s.knee.compression_axis)).shear_N[0]
+
+
+@pytest.mark.parametrize("wanted", [State.TRACKING, State.CORRECTING, State.HOLDING])
+def test_simulated_knee_shear_obeys_newtons_law_with_every_load(
+    program, knee, accounted, wanted
+) -> None:
+    from rehabplan.online.patient_sim import actual_knee_state
+
+    model = program.model
+    checked = 0
+    for log in accounted:
+        steps = [k for k in range(1, len(log.state) - 1) if log.state[k] is wanted]
+        for k in steps[len(steps) // 2 :: 97][:3]:
+            dt = float(log.time_s[1] - log.time_s[0])
+            qdd = (log.qd_actual[k + 1] - log.qd_actual[k]) / dt
+            full = np.array(program.settings.exercise.posture_rad())
+            full[[model.dof_names.index(j) for j in log.joints]] = log.q_actual[k]
+            plate = knee.kinematics.frame(full).axes.T @ log.plate_moment_N_m[k]
+            state = actual_knee_state(
+                knee, log.q_actual[k], log.qd_actual[k], qdd, log.force_applied_N[k], plate
+            )
+            assert state is not None
+            # the muscles supply the simulated muscle torques, no more (the plate's moment is
+            # the plate's) ...
+            joints = [model.dof_names.index(j) for j in log.joints]
+            arms = model.analyse(full[None], np.zeros((1, 7)), np.zeros((1, 7))).moment_arms[0]
+            supplied = arms[joints] @ state.muscle_forces_N
+            assert supplied == pytest.approx(log.muscle_torque_N_m[k], abs=0.3)
+            # ... and the reaction balances tibia + foot
+            newton = _newton_shear(program, log, k, state.muscle_forces_N)
+            assert state.shear_N == pytest.approx(newton, abs=0.5)
+            assert log.knee_shear_actual_N[k] == pytest.approx(np.hypot(*newton), abs=0.5)
+            checked += 1
+    assert checked >= 2
+    if wanted is State.HOLDING:
+        # the discriminating case: the plate's moment is far from negligible in a hold
+        holding = [i for i, s in enumerate(accounted[1].state) if s is State.HOLDING]
+        assert np.abs(accounted[1].plate_moment_N_m[holding, 2]).min() > 5.0
+
+
+# ---- the stop: a relaxed leg held and lowered -------------------------------------------------
+def test_relaxed_hold_carries_the_exercised_dofs_with_little_shear(program, knee) -> None:
+    """The hold leaves the muscles no net torque at the exercised DOFs (the robot's force and
+    plate moment carry them) and keeps the relaxed leg's shear within the limit where the
+    knee is bent; with the knee nearly straight the thigh's weight loads the knee beyond it
+    whatever the robot does (docs/method.md, section 17)."""
+    zero = np.zeros(2)
+    joints = knee.table.joint_index
+    limit = program.settings.limits.knee_shear_N
+    path = ProgramPath(program.designed.cycle)
+    straight = relaxed_hold_force(knee, path.state(0.0)[0], zero, zero, polish=True)
+    assert straight.shear_N > limit
+    bent = [
+        path.state(t)[0]
+        for t in np.linspace(0.0, program.designed.cycle.period, 9)
+        if path.state(t)[0][1] > 15.0 * DEG
+    ]
+    assert len(bent) >= 3
+    for q in bent:
+        hold = relaxed_hold_force(knee, q, zero, zero, polish=True)
+        assert hold.state is not None
+        full = knee.table.posture.copy()
+        full[joints] = q
+        plate = knee.kinematics.frame(full).axes.T @ hold.moment_N_m
+        prepared = knee.prepare(q, zero, zero)
+        supplied = (prepared.demand0 + prepared.demand_slope @ hold.force_N - plate)[joints]
+        arms = prepared.arms[joints]
+        passive = arms @ prepared.lo
+        np.testing.assert_allclose(supplied, passive, atol=1e-6)
+        # its shear is the model's at that force and moment, and smaller than the design's
+        # own force would give the relaxed leg
+        assert hold.shear_N <= limit
+        assert np.linalg.norm(hold.force_N) <= program.settings.robot.max_force_N
+
+
+def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee) -> None:
+    online = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0)
+    scenario = make_scenario("stop_request", program.designed.cycle.period, seed=0)
+    corrector = Corrector(
+        program.designed, program.model, program.settings, online, knee=knee, start_s=START_S
+    )
+    log = simulate(
+        program.designed,
+        program.model,
+        program.settings,
+        [scenario],
+        3.5,
+        start_s=START_S,
+        correctors=[corrector],
+        actual_shear=True,
+    )[0]
+    states = [e.state for e in log.events]
+    assert states[:3] == [State.SAFE_STOP, State.HOLDING, State.LOWERING], log.events
+    lowering = np.array([s is State.LOWERING for s in log.state])
+    assert lowering.any() and log.state[-1] is State.HOLDING
+    assert np.abs(log.qd_command[lowering]).max() <= 40.0 * DEG
+    limit = program.settings.limits.knee_shear_N
+    # the hold at the stop posture (before lowering) keeps the simulated shear within the
+    # limit; once lowered toward the straight leg it may not (docs/method.md, section 17)
+    first_hold = np.array([s is State.HOLDING for s in log.state]) & (
+        log.time_s < log.first_time((State.LOWERING,))
+    )
+    assert np.nanmax(log.knee_shear_actual_N[first_hold]) <= limit + ACTUAL_TOLERANCE_N
+    assert np.nanmax(log.knee_shear_command_N[lowering]) <= limit
+    # lowered toward the start posture on the bed: no joint moves away from it
+    rest = np.array(program.settings.exercise.posture_rad())[knee.table.joint_index]
+    start = log.q_command[np.argmax(lowering)]
+    assert np.all(np.abs(log.q_command[-1] - rest) <= np.abs(start - rest) + 1e-9)
+    assert np.abs(log.q_command[-1] - start).max() > 1.0 * DEG
+
+
+@pytest.mark.xfail(
+    reason="issue 18 is open: the relaxed-leg hold design can switch basins between control "
+    "steps of the descent (a 19 N step in the commanded force on the quick design)",
+)
+def test_the_force_changes_continuously_through_the_stop_and_descent(program, knee) -> None:
+    """No sudden release: the commanded force steps by less than 5 N per control cycle."""
+    online = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0)
+    scenario = make_scenario("stop_request", program.designed.cycle.period, seed=0)
+    corrector = Corrector(
+        program.designed, program.model, program.settings, online, knee=knee, start_s=START_S
+    )
+    log = simulate(
+        program.designed,
+        program.model,
+        program.settings,
+        [scenario],
+        3.5,
+        start_s=START_S,
+        correctors=[corrector],
+    )[0]
+    assert np.abs(np.diff(log.force_command_N, axis=0)).max() < 5.0
+
+
+def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -> None:
+    from rehabplan.errors import ConfigError
+    from rehabplan.online.settings import online_settings
+
+    for values, field in (
+        ({"hold_stiffness_N_m": -1.0}, "hold_stiffness_N_m"),
+        ({"descent_speed_deg_s": 0.0}, "descent_speed_deg_s"),
+        ({"hold_s": -0.5}, "hold_s"),
+    ):
+        with pytest.raises(ConfigError, match=field):
+            online_settings(values)
+    with pytest.raises(ConfigError, match="descent_speed_deg_s"):
+        Corrector(
+            program.designed,
+            program.model,
+            program.settings,
+            OnlineSettings(descent_speed_deg_s=program.settings.limits.max_speed_deg_s + 1.0),
+            knee=knee,
+        )
+    with pytest.raises(ConfigError, match="online_margin_N"):
+        settings_from_dict({"robot": {"online_margin_N": 24.5}})
+
+
+# ---- perturbations over seeds 0–9 on the demo program and a quick design ----------------------
+PERTURBATIONS = tuple(n for n in SCENARIOS if make_scenario(n, 9.0).kind is Kind.PERTURBATION)
+SEEDS = range(10)
+SETTLE_S = 1.5
+"""Simulated time after the last perturbation ends, for the rejoin (s)."""
+
+
+@pytest.fixture(scope="module")
+def demo_program():
+    from rehabplan.cli import DEMO_SEED
+    from rehabplan.settings import Settings
+
+    return design(PATIENT, Settings(), seed=DEMO_SEED)
+
+
+def _sweep(program) -> dict[str, list]:
+    knee = KneeShearModel(
+        KneeTable.build(program.designed, program.model, program.settings),
+        program.model,
+        program.settings,
+    )
+    period = program.designed.cycle.period
+    logs: dict[str, list] = {name: [] for name in PERTURBATIONS}
+    for seed in SEEDS:
+        scenarios = [make_scenario(name, period, seed=seed) for name in PERTURBATIONS]
+        start = min(s.onset_s for s in scenarios) - 0.05
+        duration = max(s.end_s for s in scenarios) - start + SETTLE_S
+        for log in simulate(
+            program.designed,
+            program.model,
+            program.settings,
+            scenarios,
+            duration,
+            start_s=start,
+            seed=seed,
+            knee=knee,
+            actual_shear=True,
+        ):
+            logs[log.scenario.name].append(log)
+    return logs
+
+
+@pytest.fixture(scope="module")
+def sweeps(request) -> dict[str, dict[str, list]]:
+    """Each program's sweep, run when a test first asks for it."""
+
+    class Lazy(dict):
+        def __missing__(self, which: str) -> dict[str, list]:
+            fixture = "program" if which == "quick" else "demo_program"
+            self[which] = _sweep(request.getfixturevalue(fixture))
+            return self[which]
+
+    return Lazy()
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    run=False,
+    reason="issue 18 is open: on main (kernel, analytic E_tau and online margin merged) the "
+    "perturbations return to tracking in 0 of 10 seeds for some cases and the simulated shear "
+    "reaches 27.8-29.5 N outside the perturbation window; run with --runxfail (about 9 min)",
+)
+@pytest.mark.parametrize("which", ["quick", "demo"])
+@pytest.mark.parametrize("name", PERTURBATIONS)
+def test_perturbations_over_seeds_return_to_the_program_within_the_limit(
+    sweeps, program, which: str, name: str
+) -> None:
+    limit = program.settings.limits.knee_shear_N
+    logs = sweeps[which][name]
+    back = [log for log in logs if log.state[-1] is State.TRACKING and log.aborted is None]
+    assert len(back) >= 9, [log.events[-1] for log in logs if log not in back]
+    for log in logs:
+        moving = np.array([x not in STOPPING for x in log.state])
+        assert np.all(log.knee_shear_command_N[moving] <= limit)
+        assert np.nanmax(log.knee_shear_actual_N[_settled(log)]) <= limit + ACTUAL_TOLERANCE_N

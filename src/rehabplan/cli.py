@@ -236,7 +236,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     CSV and its figure into the design folder (or ``--out``)."""
     import numpy as np
 
-    from rehabplan.online import SCENARIOS, State, make_scenario, simulate
+    from rehabplan.online import SCENARIOS, make_scenario, simulate
+    from rehabplan.online.corrector import STOPPING
     from rehabplan.online.output import write_simulation
     from rehabplan.program_io import load_design
 
@@ -269,7 +270,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )[0]
     for event in log.events:
         err.print(f"  {event.t_s:8.3f} s  {event.state.value}: {event.reason}")
-    moving = np.array([s not in (State.SAFE_STOP, State.HOLDING) for s in log.state])
+    moving = np.array([s not in STOPPING for s in log.state])
     peak = float(np.nanmax(log.knee_shear_command_N[moving])) if moving.any() else float("nan")
     if log.aborted:
         err.print(f"[yellow]ended early[/]: {log.aborted}")
@@ -283,6 +284,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         def extra(tmp: Path) -> None:
             write_simulation_mcap(tmp / f"simulation_{log.scenario.name}.mcap", log, loaded)
 
+    after = log.knee_shear_actual_N[~moving]
+    if after.size:
+        worst = float(np.nanmax(after)) if np.isfinite(after).any() else float("nan")
+        err.print(
+            f"peak simulated knee shear after the stop {worst:.1f} N (the leg's own, every load)"
+        )
     csv, png = write_simulation(
         log,
         args.dir if args.out is None else args.out,

@@ -391,7 +391,7 @@ def evaluate_plans(
             f0[rows],
             s.limits.knee_shear_N,
             max_force_N=s.robot.max_force_N,
-            margin_N=s.robot.shear_margin_N,
+            margin_N=s.robot.shear_margin_N + s.robot.online_margin_N,
             max_update_steps=s.robot.max_update_steps,
             max_exact_steps=s.robot.max_exact_steps,
         )

@@ -170,6 +170,10 @@ class RobotSettings(Record):
     """Largest force the robot may apply to the foot (N)."""
     shear_margin_N: Finite = Field(0.5, ge=0.0)
     """Design target below the shear limit, so that resampling keeps the limit (N)."""
+    online_margin_N: Finite = Field(2.0, ge=0.0)
+    """Further room below the shear limit that the design keeps for the online corrector (N):
+    the program's force aims at ``knee_shear_N − shear_margin_N − online_margin_N``, so that a
+    perturbation can be corrected without leaving the limit."""
     max_update_steps: int = Field(10, ge=1, le=1000)
     """Eq. 7 update steps before the exact fallback takes over."""
     max_exact_steps: int = Field(10, ge=1, le=1000)
@@ -322,6 +326,11 @@ class Settings(Record):
         if both:
             raise ValueError(
                 f"muscles.reserve_dofs: {sorted(both)[0]!r} is exercised; a reserve may only hold a non-exercised DOF"
+            )
+        margin = self.robot.shear_margin_N + self.robot.online_margin_N
+        if margin >= self.limits.knee_shear_N:
+            raise ValueError(
+                f"robot.online_margin_N: with shear_margin_N it must stay below limits.knee_shear_N = {self.limits.knee_shear_N:g} N"
             )
         return self
 

@@ -3,7 +3,8 @@
 :class:`Corrector` turns each sensor sample (:class:`Measurement`) into a :class:`Command`
 (foot target, its velocity and the force to add), re-planning a C² path back to the program
 after a deviation, correcting the force so that the model-predicted knee shear stays within
-its limit, and stopping safely on any fault.  :func:`simulate` runs it in closed loop on the
+its limit, and stopping safely on any fault: a controlled stop, a hold that carries the relaxed
+leg (:func:`relaxed_hold_force`) and a certified slow descent.  :func:`simulate` runs it in closed loop on the
 forward dynamics of the same leg model under a :func:`make_scenario` scenario.
 """
 
@@ -17,10 +18,12 @@ from rehabplan.online.scenarios import SCENARIOS, Kind, Scenario, SensorFault, m
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
 from rehabplan.online.shear import (
     ForceCorrection,
+    HoldForce,
     KneeShearModel,
     KneeState,
     KneeTable,
     correct_force,
+    relaxed_hold_force,
 )
 
 __all__ = [
@@ -30,6 +33,7 @@ __all__ = [
     "Event",
     "FootKinematics",
     "ForceCorrection",
+    "HoldForce",
     "IKResult",
     "Kind",
     "KneeShearModel",
@@ -50,5 +54,6 @@ __all__ = [
     "make_scenario",
     "plan_blend",
     "plan_stop",
+    "relaxed_hold_force",
     "simulate",
 ]

@@ -36,9 +36,19 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    certifiable force or blend, an explicit :meth:`Corrector.request_stop`, or an exception
    inside the step — starts a controlled stop: a quintic from the last commanded state to
    rest within the speed and acceleration limits, at the minimum-jerk stopping point of the
-   last estimated angles (so a leg pushed away is not pulled back), with the added force ramped
-   linearly to zero, then holding there with zero added force.  The reason is logged
+   last estimated angles (so a leg pushed away is not pulled back), with the added force
+   ramped linearly from the last command's to the **relaxed leg's hold** at that point
+   (:func:`~rehabplan.online.shear.relaxed_hold_force`: the force and foot-plate moment that
+   carry the exercised DOFs once the patient's muscles have faded out, with the least knee
+   shear), then holding there for ``hold_s``, then **lowering** the leg along a rest-to-rest
+   quintic at ``descent_speed_deg_s`` toward the exercise's start posture on the bed, as far
+   as the relaxed hold is certified at its samples, the hold redesigned each step.  No sudden
+   release: the force changes continuously throughout.  The reason is logged
    (:attr:`Corrector.events` and the ``rehabplan.online`` logger).  ``step`` never raises.
+
+Blends accelerate at most ``blend_acceleration_deg_s2`` (a gentle return after a
+perturbation); when the measured and the commanded state cannot both be certified by one
+force, the measured state (where the knee is) is certified alone.
 """
 
 from __future__ import annotations
@@ -46,7 +56,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
@@ -62,10 +72,17 @@ from rehabplan.online.path import (
     Segment,
     geometric_durations,
     plan_blend,
+    plan_descent,
     plan_stop,
 )
 from rehabplan.online.settings import OnlineSettings
-from rehabplan.online.shear import KneeShearModel, KneeTable, correct_force
+from rehabplan.online.shear import (
+    HoldForce,
+    KneeShearModel,
+    KneeTable,
+    correct_force,
+    relaxed_hold_force,
+)
 from rehabplan.plan import effective_rom
 from rehabplan.program import Program
 from rehabplan.settings import Settings
@@ -98,7 +115,13 @@ class State(str, Enum):
     SAFE_STOP = "safe_stop"
     """Decelerating to rest after a fault, the added force ramping to zero."""
     HOLDING = "holding"
-    """At rest after a safe stop, with zero added force."""
+    """At rest after a safe stop, carrying the relaxed leg with its hold force and moment."""
+    LOWERING = "lowering"
+    """Lowering the relaxed leg along a certified slow path to the start posture on the bed."""
+
+
+STOPPING = (State.SAFE_STOP, State.HOLDING, State.LOWERING)
+"""The states of a safe stop, from which only a new corrector returns to the program."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +176,9 @@ class Command:
         ``force_N`` differs from the program's designed force.
     reason : str or None
         Why the corrector is stopping or holding.
+    moment_N_m : numpy.ndarray
+        (3,) moment to add through the foot plate, right-leg frame (N·m): zero while the
+        program runs, the relaxed-leg hold's moment while stopping and holding.
     """
 
     t_s: float
@@ -168,6 +194,7 @@ class Command:
     knee_shear_N: float
     force_corrected: bool
     reason: str | None = None
+    moment_N_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True)
@@ -185,6 +212,7 @@ class _Stop:
     force_N: np.ndarray
     ramp_s: float
     reason: str
+    hold: HoldForce
 
 
 class Corrector:
@@ -245,6 +273,10 @@ class Corrector:
                 f"online: max_acceleration_deg_s2 = {online.max_acceleration_deg_s2:g} is below the program's own peak "
                 f"acceleration {peak / DEG:.0f} deg/s² (with a {SAMPLING_MARGIN:.0%} margin)"
             )
+        if online.descent_speed_deg_s > settings.limits.max_speed_deg_s:
+            raise ConfigError(
+                f"online: descent_speed_deg_s = {online.descent_speed_deg_s:g} is faster than the program's speed limit limits.max_speed_deg_s = {settings.limits.max_speed_deg_s:g}"
+            )
         self.shear_limit_N = settings.limits.knee_shear_N
         self.shear_target_N = settings.limits.knee_shear_N - online.shear_margin_N
         if self.shear_target_N <= 0.0:
@@ -263,6 +295,17 @@ class Corrector:
         self._force = np.asarray(evaluation.f_ext, dtype=float)
         self._blends = geometric_durations(online.blend_min_s, online.blend_max_s)
         self._speed_keep = (1.0 - SAMPLING_MARGIN) * self.limits.speed_rad_s
+        # blends: the gentler acceleration limit, at least the program's own peak (a blend
+        # joins the program at its acceleration)
+        self._blend_limits = PathLimits(
+            self.limits.speed_rad_s,
+            min(
+                self.limits.acceleration_rad_s2,
+                max(online.blend_acceleration_deg_s2 * DEG, peak / (1.0 - 2.0 * SAMPLING_MARGIN)),
+            ),
+            self.limits.lower_rad,
+            self.limits.upper_rad,
+        )
         self._offset = np.zeros(3)
         self._last_shear = 0.0
         self._relax = math.exp(-1.0 / (1000.0 * online.force_relax_s))
@@ -272,6 +315,10 @@ class Corrector:
         self._state = State.TRACKING
         self._stop_request: str | None = None
         self._stop: _Stop | None = None
+        self._descent: Segment | bool | None = None
+        self._hold: HoldForce = HoldForce(np.zeros(3), np.zeros(3), None)
+        self._hold_warm: np.ndarray | None = None
+        self._rest = self.posture[self.joints].copy()
         self._blend: Segment | None = None
         self.replans = 0
         # estimator state
@@ -281,7 +328,9 @@ class Corrector:
         start_s = float(start_s)
         q0, qd0, qdd0 = self.path.state(start_s)
         self._q_est, self._qd_est, self._q_now = q0.copy(), qd0.copy(), q0.copy()
-        self._warm = self._initial_multipliers(q0, qd0, qdd0, start_s)
+        self._warm: tuple[np.ndarray | None, ...] = self._initial_multipliers(
+            q0, qd0, qdd0, start_s
+        )
         self._last = self._command(start_s, q0, qd0, qdd0, self.design_force(start_s))
 
     # ---- public -----------------------------------------------------------------------
@@ -321,7 +370,7 @@ class Corrector:
                 f"controller time went backwards ({t:.6f} s after {self._t_last:.6f} s)",
             )
         self._t_last = t
-        if self._state in (State.SAFE_STOP, State.HOLDING):
+        if self._state in STOPPING:
             return self._stop_command(t)
         if self._stop_request is not None:
             return self._fail_safe(t, self._stop_request)
@@ -351,7 +400,17 @@ class Corrector:
                 last.qdd_rad_s2, -self.limits.acceleration_rad_s2, self.limits.acceleration_rad_s2
             )
             blend = plan_blend(
-                t, q_est, start_velocity, start_acceleration, self.path, self._blends, self.limits
+                t,
+                q_est,
+                start_velocity,
+                np.clip(
+                    start_acceleration,
+                    -self._blend_limits.acceleration_rad_s2,
+                    self._blend_limits.acceleration_rad_s2,
+                ),
+                self.path,
+                self._blends,
+                self._blend_limits,
             )
             if blend is None:
                 # too close to a range limit for that: start the blend at rest instead
@@ -362,7 +421,7 @@ class Corrector:
                     np.zeros_like(q_est),
                     self.path,
                     self._blends,
-                    self.limits,
+                    self._blend_limits,
                 )
             if blend is None:
                 return self._fail_safe(
@@ -386,7 +445,10 @@ class Corrector:
         # (held while the shear is close to the target, where relaxing would only be undone)
         binding = self._last_shear >= RELAX_BELOW * self.shear_target_N
         base = design + (1.0 if binding else self._relax) * self._offset
-        states = ((q_est, qd_est, qdd_cmd), (q_cmd, qd_cmd, qdd_cmd))
+        states: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...] = (
+            (q_est, qd_est, qdd_cmd),
+            (q_cmd, qd_cmd, qdd_cmd),
+        )
         if (
             _max_abs_difference(q_cmd, q_est) <= self._same_angle
             and _max_abs_difference(qd_cmd, qd_est) <= self._same_speed
@@ -402,6 +464,19 @@ class Corrector:
             self._warm[: len(states)],
             self.online.force_iterations,
         )
+        if not correction.ok and len(states) > 1:
+            # the two states pull the force apart (a perturbation has moved the leg off the
+            # commanded state): certify the leg's own, measured state, the one the knee is in
+            correction = correct_force(
+                self.knee,
+                states[:1],
+                base,
+                self.shear_target_N,
+                self.shear_limit_N,
+                self.max_force_N,
+                self._warm[:1],
+                self.online.force_iterations,
+            )
         self._warm = tuple(
             s.warm_start if s is not None else w
             for w, s in itertools.zip_longest(self._warm, correction.states)
@@ -534,7 +609,7 @@ class Corrector:
             )
 
     def _begin_stop(self, t: float, reason: str) -> None:
-        if self._state in (State.SAFE_STOP, State.HOLDING):
+        if self._state in STOPPING:
             return
         last = self._last
         # the last command's state carried on to t (one control period at most), so that the
@@ -552,25 +627,131 @@ class Corrector:
         stop, in_range = plan_stop(t, q0, v0, a0, STOP_DURATIONS_S, self.limits, shift=shift)
         if not in_range:
             reason += " (the stop leaves a joint's range)"
+        rest = stop.state(stop.t0_s + stop.duration_s)[0]
+        zero = np.zeros_like(rest)
+        hold = self._hold_design(rest, zero, zero, self._warm[0], polish=True)
+        if hold.state is None or not math.sqrt(hold.force_N @ hold.force_N) <= self.max_force_N:
+            # no certified hold design there: hold with the last force (the stiff hold carries
+            # the rest of the leg's weight)
+            hold = HoldForce(np.array(last.force_N, dtype=float), np.zeros(3), None)
         self._stop = _Stop(
             stop,
             np.array(last.force_N, dtype=float),
             max(stop.duration_s, self.online.force_ramp_s),
             reason,
+            hold,
         )
+        self._hold = hold
+        self._hold_warm = None if hold.state is None else hold.state.warm_start
         self._blend = None
+        self._descent = None
         self._set_state(t, State.SAFE_STOP, reason)
 
     def _stop_command(self, t: float) -> Command:
         stop = self._stop
+        if stop is None:
+            raise RuntimeError("a stop command was asked for before a stop was planned")
+        if isinstance(self._descent, Segment):
+            return self._lowering_command(t, stop, self._descent)
         elapsed = t - stop.path.t0_s
         q, qd, qdd = stop.path.state(t)
+        share = min(1.0, max(0.0, elapsed / stop.ramp_s))
         if elapsed >= stop.ramp_s:
             self._set_state(t, State.HOLDING, f"at rest after a safe stop ({stop.reason})")
-            qd, qdd, force = np.zeros_like(qd), np.zeros_like(qdd), np.zeros(3)
-        else:
-            force = stop.force_N * max(0.0, 1.0 - elapsed / stop.ramp_s)
-        self._last = self._command(t, q, qd, qdd, force, reason=stop.reason)
+            qd, qdd = np.zeros_like(qd), np.zeros_like(qdd)
+            if self._descent is None and elapsed >= stop.ramp_s + self.online.hold_s:
+                self._descent = self._plan_descent(t, q, stop)
+                if isinstance(self._descent, Segment):
+                    return self._lowering_command(t, stop, self._descent)
+        # from the last force to the relaxed leg's hold, linearly: no sudden release
+        force = (1.0 - share) * stop.force_N + share * stop.hold.force_N
+        self._last = self._command(
+            t, q, qd, qdd, force, reason=stop.reason, moment=share * stop.hold.moment_N_m
+        )
+        return self._last
+
+    def _plan_descent(self, t: float, q: np.ndarray, stop: _Stop) -> Segment | bool:
+        """The certified slow path from the hold at ``q`` toward the start posture: the rest-
+        to-rest quintic at ``descent_speed_deg_s``, shortened to end at its last sample before
+        the first one whose relaxed-leg hold is not certified within the shear target and the
+        robot's force limit; ``False`` (stay held) if it cannot move at all."""
+        speed = self.online.descent_speed_deg_s * DEG
+        path = plan_descent(t, q, self._rest, speed)
+        distance = float(np.abs(self._rest - q).max())
+        samples = max(2, math.ceil(distance / (self.online.descent_samples_deg * DEG)) + 1)
+        warm = stop.hold.state.warm_start if stop.hold.state is not None else None
+        previous = stop.hold
+        reached = None
+        for s in np.linspace(0.0, 1.0, samples)[1:]:
+            state = path.state(path.t0_s + s * path.duration_s)
+            hold = self._hold_design(*state, warm, start=previous, polish=True)
+            if hold.state is None or not self._hold_certified(hold):
+                break
+            warm, previous = hold.state.warm_start, hold
+            reached = s
+        if reached is None:
+            self._set_state(
+                t,
+                State.HOLDING,
+                f"held: no certified descent from here ({stop.reason})",
+                always=True,
+            )
+            return False
+        end = path.state(path.t0_s + reached * path.duration_s)[0]
+        descent = plan_descent(t, q, end, speed)
+        where = "the start posture" if reached == 1.0 else f"{np.round(end / DEG, 1).tolist()}°"
+        self._set_state(
+            t,
+            State.LOWERING,
+            f"lowering the relaxed leg to {where} in {descent.duration_s:.1f} s ({stop.reason})",
+        )
+        return descent
+
+    def _hold_design(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        qdd: np.ndarray,
+        warm: np.ndarray | None,
+        *,
+        start: HoldForce | None = None,
+        polish: bool = False,
+    ) -> HoldForce:
+        """The relaxed leg's hold (:func:`relaxed_hold_force`); uncertified if it fails, so that
+        a stop never fails for want of it."""
+        try:
+            return relaxed_hold_force(self.knee, q, qd, qdd, warm, start=start, polish=polish)
+        except Exception as exc:  # noqa: BLE001 - the stop goes on with the last force
+            logger.error("rehabplan online corrector: hold design failed: %s", exc)
+            return HoldForce(np.zeros(3), np.zeros(3), None)
+
+    def _hold_certified(self, hold: HoldForce) -> bool:
+        return (
+            hold.state is not None
+            and hold.shear_N <= self.shear_target_N
+            and math.sqrt(hold.force_N @ hold.force_N) <= self.max_force_N
+        )
+
+    def _lowering_command(self, t: float, stop: _Stop, descent: Segment) -> Command:
+        q, qd, qdd = descent.state(t)
+        if t >= descent.end_s:
+            self._set_state(t, State.HOLDING, f"lowered and at rest ({stop.reason})")
+            qd, qdd = np.zeros_like(qd), np.zeros_like(qdd)
+        hold = self._hold_design(q, qd, qdd, self._hold_warm, start=self._hold)
+        if hold.state is not None and self._hold_certified(hold):
+            self._hold_warm = hold.state.warm_start
+            self._hold = hold
+        # else keep the last certified design (the path's samples were certified)
+        self._last = self._command(
+            t,
+            q,
+            qd,
+            qdd,
+            self._hold.force_N,
+            reason=stop.reason,
+            moment=self._hold.moment_N_m,
+            shear=self._hold.shear_N,
+        )
         return self._last
 
     def _emergency_hold(self, reason: str) -> Command:
@@ -583,9 +764,10 @@ class Corrector:
             self._last.q_rad,
             zero,
             zero,
-            np.zeros(3),
+            self._last.force_N,
             reason=reason,
             position=self._last.foot_position_m,
+            moment=self._last.moment_N_m,
         )
 
     def _command(
@@ -600,6 +782,7 @@ class Corrector:
         corrected: bool = False,
         reason: str | None = None,
         position: np.ndarray | None = None,
+        moment: np.ndarray | None = None,
     ) -> Command:
         """The command for the path state (q, q̇, q̈) and the added force, in the current state
         with the current estimate; the foot target from the path state unless ``position`` is
@@ -622,6 +805,7 @@ class Corrector:
             knee_shear_N=shear,
             force_corrected=corrected,
             reason=reason,
+            moment_N_m=np.zeros(3) if moment is None else moment,
         )
 
     # ---- helpers ----------------------------------------------------------------------
@@ -631,7 +815,7 @@ class Corrector:
             return
         self._state = state
         self._events.append(Event(t, state, reason))
-        log = logger.warning if state in (State.SAFE_STOP, State.HOLDING) else logger.info
+        log = logger.warning if state in STOPPING else logger.info
         log("rehabplan online corrector at %.3f s: %s (%s)", t, state.value, reason)
 
     def design_force(self, t: float) -> np.ndarray:

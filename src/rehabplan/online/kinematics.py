@@ -34,6 +34,12 @@ Rot = tuple[Vec, Vec, Vec]
 """A rotation matrix as its three columns."""
 
 
+def _vec(values: np.ndarray) -> Vec:
+    """A 3-vector of floats from a (3,) array; a wrong length is a ``ValueError``."""
+    x, y, z = (float(v) for v in values)
+    return (x, y, z)
+
+
 def _lin(a: Vec, wa: float, b: Vec, wb: float) -> Vec:
     return (wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2])
 
@@ -85,6 +91,12 @@ def _cross_lever(axis: Vec, point: Vec, centre: Vec) -> Vec:
 _IDENTITY: Rot = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
+def _cubic_piece(col: np.ndarray) -> tuple[float, float, float, float]:
+    """The four coefficients (highest power first) of one cubic piece."""
+    c3, c2, c1, c0 = (float(v) for v in col)
+    return (c3, c2, c1, c0)
+
+
 @dataclass(frozen=True)
 class _Cubic:
     """A piecewise cubic (scipy ``CubicSpline`` breakpoints and coefficients), extrapolated
@@ -97,7 +109,7 @@ class _Cubic:
     def from_scipy(cls, spline) -> _Cubic:  # noqa: ANN001 - a scipy.interpolate.CubicSpline
         return cls(
             tuple(float(x) for x in spline.x),
-            tuple(tuple(float(v) for v in col) for col in np.asarray(spline.c).T),
+            tuple(_cubic_piece(col) for col in np.asarray(spline.c).T),
         )
 
     def value_and_slope(self, x: float) -> tuple[float, float]:
@@ -164,8 +176,8 @@ class FootKinematics:
     def __init__(self, model: LegModel) -> None:
         geometry = model.scaled.geometry
         self.mirror = np.array([1.0, 1.0, -1.0]) if model.patient.side is Side.LEFT else np.ones(3)
-        self._hip: Vec = tuple(float(v) for v in geometry.hip_centre)
-        self._ankle: Vec = tuple(float(v) for v in geometry.ankle_centre)
+        self._hip: Vec = _vec(geometry.hip_centre)
+        self._ankle: Vec = _vec(geometry.ankle_centre)
         self._knee_x = _Cubic.from_scipy(geometry.knee.x)
         self._knee_y = _Cubic.from_scipy(geometry.knee.y)
         self._knee_z = float(geometry.knee.z)
@@ -174,7 +186,7 @@ class FootKinematics:
         pose = model.pose(q0)
         world = model.foot_point(q0)[0] * self.mirror
         contact = pose.rot[0, FOOT_BODY].T @ (world - pose.origin[0, FOOT_BODY])
-        self._contact: Vec = tuple(float(v) for v in contact)
+        self._contact: Vec = _vec(contact)
         self._cache: dict[tuple[float, ...], FootFrame] = {}
 
     def frame(self, q: np.ndarray) -> FootFrame:

@@ -5,10 +5,11 @@ holding), then per exercised joint the program's angle (``<dof>_planned_rad``), 
 leg's (``<dof>_actual_rad``), the commanded (``<dof>_command_rad``) and the corrector's
 estimate (``<dof>_estimate_rad``); the commanded added force, the force sensor's reading and
 the force the robot applied (impedance included), pelvis frame (``force_command_x_N`` …,
-``force_measured_x_N`` …, ``force_applied_x_N`` …); and the model-predicted ‖knee shear‖ the
-corrector certified for its command (``knee_shear_command_N``, empty while stopping) and that
-of the simulated leg's own state (``knee_shear_actual_N``, empty where the model cannot
-balance it).  Numbers have 9 significant digits.
+``force_measured_x_N`` …, ``force_applied_x_N`` …); the foot plate's moment on the foot,
+right-leg frame (``plate_moment_x_N_m`` …); and the model-predicted ‖knee shear‖ the
+corrector certified for its command (``knee_shear_command_N``: empty while stopping and
+holding, the relaxed hold's while lowering) and that of the simulated leg from every load it
+receives (``knee_shear_actual_N``, empty where the model cannot balance it).  Numbers have 9 significant digits.
 
 The figure is built on :class:`matplotlib.figure.Figure` directly (no pyplot state), as the
 report's figures are.
@@ -27,7 +28,12 @@ from rehabplan.online.corrector import State
 from rehabplan.online.patient_sim import SimulationLog
 from rehabplan.units import DEG
 
-SHADES = {State.CORRECTING: "#fde9b8", State.SAFE_STOP: "#f7c6c6", State.HOLDING: "#dcdcdc"}
+SHADES = {
+    State.CORRECTING: "#fde9b8",
+    State.SAFE_STOP: "#f7c6c6",
+    State.HOLDING: "#dcdcdc",
+    State.LOWERING: "#cfe3f5",
+}
 """Background of the figure's spans in each state other than tracking."""
 
 
@@ -52,6 +58,8 @@ def log_columns(log: SimulationLog) -> dict[str, np.ndarray | list[str]]:
     ):
         for k, axis in enumerate("xyz"):
             columns[f"force_{label}_{axis}_N"] = values[:, k]
+    for k, axis in enumerate("xyz"):
+        columns[f"plate_moment_{axis}_N_m"] = log.plate_moment_N_m[:, k]
     columns["knee_shear_command_N"] = log.knee_shear_command_N
     columns["knee_shear_actual_N"] = log.knee_shear_actual_N
     return columns
@@ -117,7 +125,13 @@ def simulation_figure(log: SimulationLog, knee_shear_limit_N: float):
     force.set_ylabel("‖force‖ (N)")
     shear.plot(t, log.knee_shear_command_N, label="commanded state (certified)")
     if np.isfinite(log.knee_shear_actual_N).any():
-        shear.plot(t, log.knee_shear_actual_N, lw=0.8, alpha=0.8, label="simulated leg")
+        shear.plot(
+            t,
+            log.knee_shear_actual_N,
+            lw=0.8,
+            alpha=0.8,
+            label="simulated leg (every load, through stop and hold)",
+        )
     shear.axhline(knee_shear_limit_N, color="k", ls="--", lw=1.0, label="limit")
     shear.set_ylabel("‖knee shear‖ (N)")
     shear.set_xlabel("time (s)")

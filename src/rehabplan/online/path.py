@@ -307,3 +307,17 @@ def plan_stop(
             ),
         )
     return fallback, False
+
+
+QUINTIC_PEAK_SPEED = 1.875
+"""Peak speed of the rest-to-rest quintic over a distance Δ and a duration D, times D/Δ."""
+
+
+def plan_descent(t0: float, q0: np.ndarray, q1: np.ndarray, speed_rad_s: float) -> Segment:
+    """The rest-to-rest quintic from ``q0`` to ``q1`` (m,) rad starting at ``t0`` (s), slow
+    enough that no joint moves faster than ``speed_rad_s`` (rad/s); its peak acceleration is
+    5.77 Δ/D² (at least 0.1 s long)."""
+    distance = float(np.abs(np.asarray(q1) - np.asarray(q0)).max())
+    duration = max(0.1, QUINTIC_PEAK_SPEED * distance / speed_rad_s)
+    zero = np.zeros_like(q0)
+    return Segment(t0, duration, quintic_coefficients(q0, zero, zero, q1, zero, zero, duration))

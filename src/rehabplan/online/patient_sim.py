@@ -15,11 +15,15 @@ integrated by semi-implicit Euler (q̇ first, then q) at ``SimulationSettings.dt
   (the exercise's compliant K, D while the corrector tracks or corrects, going over
   ``hold_ramp_s`` to a stiff position hold once it stops);
   the foot plate also holds the foot's orientation about the commanded one (the orientation
-  at the commanded joint angles) through a rotational stiffness and damping, a moment that
-  the model's force design does not include;
-* ``τ_muscles``: the patient co-operates — the muscle torques the program predicts at its
-  phase (``Evaluation.torques − Evaluation.passive``), faded out once the robot stops —
-  plus the scenario's disturbance and a seeded low-pass noise;
+  at the commanded joint angles) through a rotational stiffness and damping (the hold's
+  stiffnesses are :class:`~rehabplan.online.settings.OnlineSettings`'); the simulated leg's
+  knee shear counts that moment as the plate's (:func:`actual_knee_state`);
+  the robot adds the commanded force at the contact point and the commanded plate moment
+  (the relaxed-leg hold's, after a stop);
+* ``τ_muscles``: the patient co-operates — the muscle torques the *commanded* motion needs
+  under the commanded force and moment, by the knee model's inverse dynamics (the program's
+  own while it runs unchanged), faded out once the robot stops — plus the scenario's
+  disturbance and a seeded low-pass noise;
 * ``τ_passive``: the model's joint-limit moments.
 
 Sensors: the foot position and orientation (from the robot's own kinematics) with noise, and
@@ -33,16 +37,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rehabplan.errors import ModelError
+from rehabplan.errors import ConfigError, ModelError
 from rehabplan.evaluate import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
 from rehabplan.online.scenarios import Scenario
-from rehabplan.online.settings import SimulationSettings
-from rehabplan.online.shear import KneeShearModel
+from rehabplan.online.settings import OnlineSettings, SimulationSettings
+from rehabplan.online.shear import KneeShearModel, KneeState
 from rehabplan.settings import Settings
 
-STOPPED = (State.SAFE_STOP, State.HOLDING)
+STOPPED = (State.SAFE_STOP, State.HOLDING, State.LOWERING)
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,8 +73,13 @@ class SimulationLog:
     knee_shear_command_N : numpy.ndarray
         (N,) the corrector's predicted shear for its command (NaN while stopping).
     knee_shear_actual_N : numpy.ndarray
-        (N,) the model-predicted shear of the simulated leg's state under the applied force
-        (NaN where not computed or not certified).
+        (N,) the simulated leg's knee shear from every load it receives
+        (:func:`actual_knee_state`; NaN where not computed or not certified) (N).
+    plate_moment_N_m : numpy.ndarray
+        (N, 3) the foot plate's moment on the foot, right-leg frame (N·m).
+    muscle_torque_N_m : numpy.ndarray
+        (N, m) the patient's muscle torques as simulated at the exercised DOFs: the
+        co-operative drive, the scenario's disturbance and the noise (N·m).
     state : tuple[State, ...]
         The corrector's state per step.
     events : tuple[Event, ...]
@@ -96,6 +105,8 @@ class SimulationLog:
     force_applied_N: np.ndarray
     knee_shear_command_N: np.ndarray
     knee_shear_actual_N: np.ndarray
+    plate_moment_N_m: np.ndarray
+    muscle_torque_N_m: np.ndarray
     state: tuple[State, ...]
     events: tuple[Event, ...]
     aborted: str | None = None
@@ -106,6 +117,15 @@ class SimulationLog:
             if s in states:
                 return float(t)
         return None
+
+
+def _plan_joints(evaluation: Evaluation) -> tuple[str, ...]:
+    """The exercised joints' names of a plan's evaluation (the conventional exercise has none)."""
+    if evaluation.plan is None:
+        raise ConfigError(
+            "evaluation: has no plan (the conventional exercise cannot be simulated online)"
+        )
+    return tuple(evaluation.plan.joints)
 
 
 class SimulatedPatient:
@@ -123,7 +143,7 @@ class SimulatedPatient:
 
     def __init__(self, model: LegModel, evaluation: Evaluation, settings: Settings) -> None:
         self.model = model
-        self.joints = np.array([model.dof_names.index(j) for j in evaluation.plan.joints])
+        self.joints = np.array([model.dof_names.index(j) for j in _plan_joints(evaluation)])
         self.posture = np.array(settings.exercise.posture_rad())
         self.coriolis = settings.exercise.coriolis
         self._period = float(evaluation.cycle.period)
@@ -174,16 +194,32 @@ class SimulatedPatient:
         passive = self.model.passive_moments(q_full, qd_full)[:, self.joints]
         return np.linalg.solve(mass, (torque + passive - bias)[..., None])[..., 0]
 
+    def cooperation(self, knee: KneeShearModel, command: Command, t: float) -> np.ndarray:
+        """(m,) the co-operative muscle torques (N·m): those the commanded motion needs under
+        the commanded force and moment, by the knee model's inverse dynamics (on the program,
+        the program's own muscle torques; under a corrected force, the muscles' response
+        that the corrector's shear model assumes); the program's at ``t`` (s) where the
+        commanded state is off the model's grid."""
+        prepared = knee.prepare(command.q_rad, command.qd_rad_s, command.qdd_rad_s2)
+        if prepared is None:
+            return self.muscle_torque(t)
+        full = self.full(command.q_rad[None])[0]
+        plate = knee.kinematics.frame(full).axes.T @ command.moment_N_m
+        demand = prepared.demand0 + prepared.demand_slope @ command.force_N - plate
+        return demand[self.joints]
 
-def impedance(sim: SimulationSettings, hold: float) -> tuple[float, float, float, float]:
+
+def impedance(
+    sim: SimulationSettings, online: OnlineSettings, hold: float
+) -> tuple[float, float, float, float]:
     """The robot's stiffness (N/m), damping (N·s/m), rotational stiffness (N·m/rad) and
     rotational damping (N·m·s/rad), a share ``hold`` (0…1) of the way from the exercise's
-    compliant values to the stiff hold's."""
+    compliant values to the stiff hold's (its stiffnesses are the corrector's settings)."""
     keep = 1.0 - hold
     return (
-        keep * sim.stiffness_N_m + hold * sim.hold_stiffness_N_m,
+        keep * sim.stiffness_N_m + hold * online.hold_stiffness_N_m,
         keep * sim.damping_N_s_m + hold * sim.hold_damping_N_s_m,
-        keep * sim.rotational_stiffness_N_m_rad + hold * sim.hold_rotational_stiffness_N_m_rad,
+        keep * sim.rotational_stiffness_N_m_rad + hold * online.hold_rotational_stiffness_N_m_rad,
         keep * sim.rotational_damping_N_m_s_rad + hold * sim.hold_rotational_damping_N_m_s_rad,
     )
 
@@ -207,6 +243,38 @@ def _plate_moment(
         target.axes[:, patient.joints] @ command.qd_rad_s - foot.axes[:, patient.joints] @ qd
     )
     return stiffness * rotvec + damping * spin_error
+
+
+def actual_knee_state(
+    knee: KneeShearModel,
+    q: np.ndarray,
+    qd: np.ndarray,
+    qdd: np.ndarray,
+    force: np.ndarray,
+    plate: np.ndarray,
+    warm: np.ndarray | None = None,
+) -> KneeState | None:
+    """The simulated leg's knee state from every load it receives.
+
+    The leg's state (q, q̇, q̈) (m,) rad, rad/s, rad/s² is the forward dynamics' own, so the
+    inverse dynamics of the knee model returns the torques that produced it: gravity,
+    inertia, the robot's force ``force`` (3,) N (pelvis frame, impedance included), the foot
+    plate's moment as the generalised torque ``plate`` (7,) N·m, the passive moments and the
+    muscles.  What the muscles supply is then the simulated muscle torque at the exercised
+    DOFs and the patient's holding torque at the others; the static optimisation distributes
+    it over the actuators, and the knee reaction follows from Newton's law on tibia + foot
+    (the plate's pure moment enters only through the muscles).  Without ``plate`` the
+    muscles would be charged with the plate's moment, a load they do not carry.
+
+    Returns
+    -------
+    KneeState or None
+        ``None`` outside the knee model's grid or when the muscles cannot supply the torques.
+    """
+    prepared = knee.prepare(q, qd, qdd)
+    if prepared is None:
+        return None
+    return knee.solve(knee.with_torque(prepared, plate), force, warm)
 
 
 def simulate(
@@ -264,7 +332,7 @@ def simulate(
             for _ in scenarios[1:]
         ]
     kin = correctors[0].kinematics
-    joint_names = tuple(evaluation.plan.joints)
+    joint_names = _plan_joints(evaluation)
     p, m = len(scenarios), patient.joints.size
     steps = int(round(duration_s / sim.dt_s))
     rngs = [np.random.default_rng([seed, i]) for i in range(p)]
@@ -290,11 +358,12 @@ def simulate(
             "qdd_command",
             "q_estimate",
             "qd_estimate",
+            "muscle_torque_N_m",
         )
     }
     log |= {
         k: np.zeros((p, steps, 3))
-        for k in ("force_command_N", "force_measured_N", "force_applied_N")
+        for k in ("force_command_N", "force_measured_N", "force_applied_N", "plate_moment_N_m")
     }
     shear_cmd = np.full((p, steps), np.nan)
     shear_act = np.full((p, steps), np.nan)
@@ -305,6 +374,7 @@ def simulate(
     for k in range(steps):
         t = start_s + k * sim.dt_s
         torque = np.zeros((p, m))
+        plate = np.zeros((p, 7))
         q_full = patient.full(q)
         for i, scenario in enumerate(scenarios):
             if aborted[i] is not None:
@@ -335,25 +405,32 @@ def simulate(
             stopped = command.state in STOPPED
             if stopped and stop_time[i] is None:
                 stop_time[i] = t
-            hold = 0.0 if stop_time[i] is None else min(1.0, (t - stop_time[i]) / sim.hold_ramp_s)
-            stiffness, damping, turn_stiffness, turn_damping = impedance(sim, hold)
+            stopped_at = stop_time[i]
+            hold = 0.0 if stopped_at is None else min(1.0, (t - stopped_at) / sim.hold_ramp_s)
+            stiffness, damping, turn_stiffness, turn_damping = impedance(
+                sim, correctors[i].online, hold
+            )
             force = (
                 command.force_N
                 + stiffness * (command.foot_position_m - point)
                 + damping * (command.foot_velocity_m_s - velocity)
             )
             applied[i] = force
-            moment = _plate_moment(kin, patient, foot, qd[i], command, turn_stiffness, turn_damping)
+            moment = command.moment_N_m + _plate_moment(
+                kin, patient, foot, qd[i], command, turn_stiffness, turn_damping
+            )
             if stopped:
                 drive[i] *= relax
             noise[i] = noise_gain * noise[i] + noise_kick * rng.standard_normal(m)
-            torque[i] = (
-                jacobian[:, patient.joints].T @ force
-                + foot.axes[:, patient.joints].T @ moment
-                + drive[i] * patient.muscle_torque(t)
+            muscles = (
+                drive[i] * patient.cooperation(correctors[i].knee, command, t)
                 + scenario.disturbance(t, joint_names)
                 + noise[i]
             )
+            plate[i] = foot.axes.T @ moment
+            torque[i] = jacobian[:, patient.joints].T @ force + plate[i, patient.joints] + muscles
+            log["plate_moment_N_m"][i, k] = moment
+            log["muscle_torque_N_m"][i, k] = muscles
             log["q_planned"][i, k] = correctors[i].path.state(t)[0]
             log["q_command"][i, k] = command.q_rad
             log["qd_command"][i, k] = command.qd_rad_s
@@ -368,7 +445,7 @@ def simulate(
         log["q_actual"][:, k] = q
         log["qd_actual"][:, k] = qd
         low, high = model.dof_ranges[patient.joints].T
-        for i in np.flatnonzero(np.any((q < low) | (q > high), axis=1)):
+        for i in np.flatnonzero(np.any((q < low) | (q > high), axis=1)).tolist():
             if aborted[i] is None:
                 aborted[i], length[i] = (
                     f"the simulated leg left the model's range of motion at {t:.3f} s",
@@ -380,8 +457,10 @@ def simulate(
         qdd = np.zeros_like(q)
         qdd[alive] = patient.accelerations(q[alive], qd[alive], torque[alive])
         if actual_shear:
-            for i in np.flatnonzero(alive):
-                state = correctors[i].knee.evaluate(q[i], qd[i], qdd[i], applied[i], warm[i])
+            for i in np.flatnonzero(alive).tolist():
+                state = actual_knee_state(
+                    correctors[i].knee, q[i], qd[i], qdd[i], applied[i], plate[i], warm[i]
+                )
                 if state is not None:
                     warm[i] = state.warm_start
                     shear_act[i, k] = state.magnitude_N

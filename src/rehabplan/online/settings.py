@@ -8,8 +8,11 @@ force limit) are read from :class:`rehabplan.settings.Settings`, not repeated he
 
 from __future__ import annotations
 
-from pydantic import Field, model_validator
+from typing import Any
 
+from pydantic import Field, ValidationError, model_validator
+
+from rehabplan.errors import ConfigError
 from rehabplan.settings import Finite, Record
 
 
@@ -25,12 +28,32 @@ class OnlineSettings(Record):
     shear_margin_N: Finite = Field(2.0, ge=0.0)
     """The corrected force aims at ``knee_shear_N − shear_margin_N`` (N): room for the error of
     the tabulated shear model."""
+    blend_acceleration_deg_s2: Finite = Field(300.0, gt=0.0, le=20000.0)
+    """Largest |joint acceleration| of a re-planned blend back to the program (deg/s²), or the
+    program's own peak if that is higher: a gentle return, slower than the stop's limit, so
+    that the leg just released by a perturbation is not driven hard."""
     blend_min_s: Finite = Field(0.25, gt=0.0, le=10.0)
     """Shortest re-planned blend back to the program (s)."""
     blend_max_s: Finite = Field(4.0, gt=0.0, le=30.0)
     """Longest re-planned blend (s); if no blend up to it respects the limits, stop safely."""
     force_ramp_s: Finite = Field(0.2, gt=0.0, le=5.0)
-    """Shortest time over which a safe stop ramps the added force to zero (s)."""
+    """Shortest time over which a safe stop ramps the added force from the last command's to
+    the relaxed leg's hold (s)."""
+    hold_s: Finite = Field(1.0, ge=0.0, le=60.0)
+    """Time the leg is held at rest after a safe stop, while the patient's muscles fade out,
+    before it is lowered (s)."""
+    descent_speed_deg_s: Finite = Field(10.0, gt=0.0, le=720.0)
+    """Largest joint speed of the descent to the exercise's start posture on the bed after a
+    safe stop (deg/s); at most the program's speed limit."""
+    descent_samples_deg: Finite = Field(2.0, gt=0.0, le=30.0)
+    """Spacing of the descent path's samples at which the relaxed leg's hold is certified
+    (deg of the joint that moves most)."""
+    hold_stiffness_N_m: Finite = Field(20000.0, ge=0.0, le=1000000.0)
+    """Stiffness of the robot's position hold while the corrector stops, holds or lowers (N/m):
+    the robot leaves the exercise's compliant impedance for a stiff hold, so that a patient
+    who relaxes is carried, not dropped."""
+    hold_rotational_stiffness_N_m_rad: Finite = Field(2000.0, ge=0.0, le=100000.0)
+    """Stiffness of the foot plate's orientation hold then (N·m/rad)."""
     velocity_filter_s: Finite = Field(0.03, ge=0.0, le=1.0)
     """Time constant of the first-order filter on the differenced joint velocity (s)."""
     stale_timeout_s: Finite = Field(0.005, gt=0.0, le=1.0)
@@ -94,17 +117,12 @@ class SimulationSettings(Record):
     """Robot impedance stiffness between the commanded foot target and the foot point (N/m)."""
     damping_N_s_m: Finite = Field(150.0, ge=0.0, le=10000.0)
     """Robot impedance damping (N·s/m)."""
-    hold_stiffness_N_m: Finite = Field(20000.0, ge=0.0, le=1000000.0)
-    """Stiffness of the robot's position hold while the corrector stops or holds (N/m): the
-    robot leaves the exercise's compliant impedance for a stiff hold, so that a patient who
-    relaxes is carried, not dropped."""
     hold_damping_N_s_m: Finite = Field(400.0, ge=0.0, le=100000.0)
-    """Damping of that hold (N·s/m)."""
+    """Damping of the robot's position hold (its stiffness is
+    :attr:`OnlineSettings.hold_stiffness_N_m`) (N·s/m)."""
     hold_ramp_s: Finite = Field(0.2, gt=0.0, le=5.0)
     """Time over which the impedance goes from the exercise's to the hold's, from the first
     stopping command (s)."""
-    hold_rotational_stiffness_N_m_rad: Finite = Field(2000.0, ge=0.0, le=100000.0)
-    """Stiffness of the foot plate's orientation hold while stopping or holding (N·m/rad)."""
     hold_rotational_damping_N_m_s_rad: Finite = Field(40.0, ge=0.0, le=10000.0)
     """Damping of that orientation hold (N·m·s/rad)."""
     rotational_stiffness_N_m_rad: Finite = Field(300.0, ge=0.0, le=10000.0)
@@ -124,3 +142,20 @@ class SimulationSettings(Record):
     """Correlation time of that noise (s)."""
     relax_time_s: Finite = Field(0.2, gt=0.0, le=5.0)
     """Time constant with which the patient's cooperative drive fades once the robot stops (s)."""
+
+
+def online_settings(values: dict[str, Any]) -> OnlineSettings:
+    """Validate a mapping into :class:`OnlineSettings`.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first offending field and what it accepts.
+    """
+    try:
+        return OnlineSettings.model_validate(values)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(str(part) for part in first["loc"]) or "online"
+        message = first["msg"].removeprefix("Value error, ")
+        raise ConfigError(f"online: {field}: {message} (got {first.get('input')!r})") from None

@@ -36,7 +36,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import TypeVar
 
 import numpy as np
 from scipy.linalg import lapack
@@ -370,6 +371,8 @@ class KneeShearModel:
         unit = reserves.arms
         self._reserve_max = reserves.f_max
         self._reserve_zero = np.zeros(reserves.count)
+        #: (M,) activation floors of the program's recruitment model, or None (the paper's).
+        self._floors = muscles.min_activation
         self._eye = np.eye(N_DOF)
         pcsa = np.concatenate([muscles.pcsa, reserves.pcsa])
         groups = reserves.groups(
@@ -443,10 +446,15 @@ class KneeShearModel:
         ) * OPENSIM_SIGN
         passive[t.joint_index] -= self._damping * qd
         # Hill bounds: f_min the passive force, f_max − f_min the active force at this speed (≥ 0)
-        lo = np.concatenate([node["passive_force"], self._reserve_zero])
         active = node["iso_active"] * force_velocity(
             -(qd @ arms[self._exercised_arm_rows]) * node["velocity_scale"]
         )
+        passive_force = node["passive_force"]
+        if self._floors is not None:
+            # recruitment floors raise f_min by a·(f_max − f_min) (rehabplan.recruitment)
+            passive_force = passive_force + self._floors * active
+            active = active - self._floors * active
+        lo = np.concatenate([passive_force, self._reserve_zero])
         delta = np.concatenate([active, self._reserve_max])
         mirror = self._mirror
         rotation_t = frame.tibia_rotation.T
@@ -517,6 +525,14 @@ class KneeShearModel:
             prepared=p,
         )
 
+    @staticmethod
+    def with_torque(p: PreparedState, torque: np.ndarray) -> PreparedState:
+        """``p`` with a generalised torque ``torque`` (7,) N·m acting on the leg besides the
+        robot's force (e.g. the foot plate's moment mapped through the joint axes): the
+        muscles must supply that much less (the knee reaction, a force, is otherwise
+        unchanged by a pure moment on the foot)."""
+        return replace(p, demand0=p.demand0 - torque, target0=p.target0 - torque)
+
     def slope(self, state: KneeState) -> np.ndarray:
         """(2, 3) derivative of ``state``'s shear with respect to the robot's force, pelvis
         frame (N/N): the force itself, and the muscles' response to it through dτ/dF = −Jᵀ
@@ -585,6 +601,13 @@ class ForceCorrection:
 UNCERTIFIED = "the state is outside what the knee model can certify"
 BACKTRACKS = 3
 """Halvings of a correction step that does not lower the worst state's shear, at most."""
+_T = TypeVar("_T")
+
+
+def _all_present(items: tuple[_T | None, ...]) -> tuple[_T, ...] | None:
+    """``items`` when none of them is None, else None."""
+    present = tuple(item for item in items if item is not None)
+    return present if len(present) == len(items) else None
 
 
 def correct_force(
@@ -631,8 +654,8 @@ def correct_force(
         Correction steps at most.
     """
     force = np.array(base_force, dtype=float)
-    prepared = tuple(knee.prepare(q, qd, qdd) for q, qd, qdd in states)
-    if any(p is None for p in prepared):
+    prepared = _all_present(tuple(knee.prepare(q, qd, qdd) for q, qd, qdd in states))
+    if prepared is None:
         return ForceCorrection(
             force,
             tuple(float("nan") for _ in states),
@@ -645,12 +668,13 @@ def correct_force(
     def solve(f: np.ndarray, starts: tuple[np.ndarray | None, ...]) -> tuple[KneeState | None, ...]:
         return tuple(knee.solve(p, f, w) for p, w in zip(prepared, starts))
 
-    results = solve(force, tuple(warm))
-    if any(r is None for r in results):
+    first = solve(force, tuple(warm))
+    results = _all_present(first)
+    if results is None:
         return ForceCorrection(
             force,
-            tuple(float("nan") if r is None else r.magnitude_N for r in results),
-            results,
+            tuple(float("nan") if r is None else r.magnitude_N for r in first),
+            first,
             False,
             False,
             UNCERTIFIED,
@@ -672,17 +696,16 @@ def correct_force(
             delta = min_norm_step(rows, 0.99 * limit_N - sizes)
         if delta is None:
             delta = np.linalg.lstsq(rows, np.minimum(aim, 0.99 * limit_N) - sizes, rcond=None)[0]
+        accepted: tuple[KneeState, ...] | None = None
         for _ in range(BACKTRACKS):
-            trial = solve(force + delta, tuple(r.warm_start for r in results))
-            if (
-                all(r is not None for r in trial)
-                and max(r.magnitude_N for r in trial) < sizes.max()
-            ):
+            trial = _all_present(solve(force + delta, tuple(r.warm_start for r in results)))
+            if trial is not None and max(r.magnitude_N for r in trial) < sizes.max():
+                accepted = trial
                 break
             delta = 0.5 * delta
-        else:
+        if accepted is None:
             break  # no step improves the worst state: the slopes no longer describe it
-        force, results, corrected = force + delta, trial, True
+        force, results, corrected = force + delta, accepted, True
         sizes = np.array([r.magnitude_N for r in results])
     shear = tuple(float(v) for v in sizes)
     if sizes.max() > limit_N:
@@ -745,3 +768,133 @@ def min_norm_step(rows: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
         if best is not None:
             return best
     return None
+
+
+@dataclass(frozen=True)
+class HoldForce:
+    """Result of :func:`relaxed_hold_force`.
+
+    Attributes
+    ----------
+    force_N : numpy.ndarray
+        (3,) the force to add at the contact point, pelvis frame (N).
+    moment_N_m : numpy.ndarray
+        (3,) the moment to add through the foot plate, right-leg frame (N·m).
+    state : KneeState or None
+        The relaxed leg's knee state under them; ``None`` if not certified.
+    """
+
+    force_N: np.ndarray
+    moment_N_m: np.ndarray
+    state: KneeState | None
+
+    @property
+    def shear_N(self) -> float:
+        """Predicted ‖knee shear‖ of the relaxed, held leg (N); NaN if not certified."""
+        return float("nan") if self.state is None else self.state.magnitude_N
+
+
+HOLD_ITERATIONS = 8
+"""Gauss–Newton steps of the hold design at most."""
+HOLD_FORCE_WEIGHT = 0.05
+"""Weight of ‖F‖ against the knee shear in the hold design (N of shear per N of force)."""
+HOLD_MOMENT_WEIGHT = 0.5
+"""Weight of ‖M‖ against the knee shear (N of shear per N·m of plate moment)."""
+
+
+HOLD_SEARCH_STEPS = (8.0, 2.0, 0.5)
+"""Step sizes (N, N·m) of the compass search that polishes the hold design: the shear's
+slope changes abruptly where a muscle group switches on or off, which stalls Gauss–Newton."""
+
+
+def relaxed_hold_force(
+    knee: KneeShearModel,
+    q: np.ndarray,
+    qd: np.ndarray,
+    qdd: np.ndarray,
+    warm: np.ndarray | None = None,
+    *,
+    start: HoldForce | None = None,
+    polish: bool = False,
+) -> HoldForce:
+    """The force and plate moment that carry a relaxed leg along (q, q̇, q̈) (m,) rad, rad/s,
+    rad/s² with little knee shear: the force design with the patient's muscles faded out.
+
+    The relaxed muscles supply no net torque at the exercised DOFs (they only hold the other
+    DOFs at their posture, as the static optimisation distributes it), so the robot carries
+    the exercised DOFs with its force F (pelvis frame) and its plate's moment M (right-leg
+    frame): ``muscle demand_exercised(F, M) = 0``.  A point force alone cannot do that
+    without large forces near the straight leg (hip, knee and contact point in line), hence the
+    moment.  On that affine set, (F, M) minimises ``‖shear‖² + (w_F ‖F‖)² + (w_M ‖M‖)²``
+    (:data:`HOLD_FORCE_WEIGHT`, :data:`HOLD_MOMENT_WEIGHT`) by Gauss–Newton steps with the
+    model's slopes (muscles' response at the held DOFs included); a step that does not lower
+    the objective ends the search.  ``start`` (a nearby design, e.g. the previous control
+    step's) is projected onto the set and started from; ``polish`` adds a compass search
+    along the set's directions (:data:`HOLD_SEARCH_STEPS`), for the design of a hold.
+
+    Returns
+    -------
+    HoldForce
+    """
+    prepared = knee.prepare(q, qd, qdd)
+    if prepared is None:
+        return HoldForce(np.zeros(3), np.zeros(3), None)
+    joints = knee.table.joint_index
+    full = knee.table.posture.copy()
+    full[joints] = q
+    axes = knee.kinematics.frame(full).axes  # (3, 7): generalised torque of a plate moment
+    # x = (F, M): the muscles' exercised demand is demand + a @ x
+    a = np.concatenate([prepared.demand_slope[joints], -axes[:, joints].T], axis=1)
+    demand = prepared.target0[joints]
+    particular = np.linalg.lstsq(a, -demand, rcond=None)[0]
+    _, sing, vt = np.linalg.svd(a)
+    rank = int(np.sum(sing > 1e-9 * max(float(sing.max()), 1e-300)))
+    null = vt[rank:].T  # (6, k)
+    weights = np.array([HOLD_FORCE_WEIGHT] * 3 + [HOLD_MOMENT_WEIGHT] * 3)
+    moment_prepared = replace(prepared, demand_slope=-axes.T, reaction_slope=np.zeros((3, 3)))
+
+    def evaluate(x: np.ndarray, start: np.ndarray | None) -> KneeState | None:
+        return knee.solve(knee.with_torque(prepared, axes.T @ x[3:]), x[:3], start)
+
+    def objective(state: KneeState, x: np.ndarray) -> float:
+        return float(state.shear_N @ state.shear_N + np.sum((weights * x) ** 2))
+
+    z = np.zeros(null.shape[1])
+    if start is not None:
+        z = null.T @ (np.concatenate([start.force_N, start.moment_N_m]) - particular)
+    x = particular + null @ z
+    state = evaluate(x, warm)
+    if state is None and start is not None:
+        z = np.zeros(null.shape[1])
+        x = particular
+        state = evaluate(x, warm)
+    if state is None:
+        return HoldForce(x[:3], x[3:], None)
+    value = objective(state, x)
+    for _ in range(HOLD_ITERATIONS if null.shape[1] else 0):
+        slope = np.concatenate(
+            [knee.slope(state), knee.slope(replace(state, prepared=moment_prepared))], axis=1
+        )
+        # minimise ‖shear + slope (N dz)‖² + ‖W (x + N dz)‖² over dz
+        rows = np.concatenate([slope @ null, weights[:, None] * null])
+        rhs = -np.concatenate([state.shear_N, weights * x])
+        step = np.linalg.lstsq(rows, rhs, rcond=None)[0]
+        for _ in range(BACKTRACKS + 1):
+            trial = particular + null @ (z + step)
+            candidate = evaluate(trial, state.warm_start)
+            if candidate is not None and objective(candidate, trial) < value - 1e-9:
+                break
+            step = 0.5 * step
+        else:
+            break  # no step lowers the objective: the slopes no longer describe it
+        x, z, state, value = trial, z + step, candidate, objective(candidate, trial)
+    for size in HOLD_SEARCH_STEPS if polish else ():
+        improved = True
+        while improved:
+            improved = False
+            for direction in itertools.chain(null.T, -null.T):
+                trial = x + size * direction
+                candidate = evaluate(trial, state.warm_start)
+                if candidate is not None and objective(candidate, trial) < value - 1e-9:
+                    x, state, value, improved = trial, candidate, objective(candidate, trial), True
+    return HoldForce(x[:3], x[3:], state)
