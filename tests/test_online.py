@@ -52,9 +52,10 @@ QUICK = {
 }
 SEED = 2  # a seed whose quick search finds a feasible plan (tests/test_design.py)
 PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
-START_S = 2.4
-"""Controller time the simulated runs start at: shortly before the scenarios' onset (≈ 0.3 T)."""
-PERTURBED_S, FAULTED_S = 2.6, 0.9
+LEAD_S = 0.2
+"""The simulated runs start this long before the scenarios' onset (≈ 0.3 T, the same for
+every scenario of one seed) (s)."""
+PERTURBED_S, FAULTED_S = 3.0, 0.9
 """Simulated time of the perturbation runs (onset, up to 1.6 s of disturbance, the rejoin) and
 of the fault runs (onset and the stop) (s)."""
 REJOIN_CYCLES = 2500
@@ -86,6 +87,12 @@ def program():
 
 
 @pytest.fixture(scope="module")
+def start_s(program) -> float:
+    """Controller time the simulated runs start at (s): shortly before the seed-0 onset."""
+    return make_scenario("nominal", program.designed.cycle.period, seed=0).onset_s - LEAD_S
+
+
+@pytest.fixture(scope="module")
 def knee(program) -> KneeShearModel:
     return KneeShearModel(
         KneeTable.build(program.designed, program.model, program.settings),
@@ -95,11 +102,11 @@ def knee(program) -> KneeShearModel:
 
 
 @pytest.fixture(scope="module")
-def runs(program, knee):
+def runs(program, knee, start_s):
     """Every scenario simulated once (seed 0), by name."""
     period = program.designed.cycle.period
     scenarios = [make_scenario(name, period, seed=0) for name in SCENARIOS]
-    kw = dict(start_s=START_S, knee=knee)
+    kw = dict(start_s=start_s, knee=knee)
     perturbed = [s for s in scenarios if s.kind is not Kind.FAULT]
     faulted = [s for s in scenarios if s.kind is Kind.FAULT]
     kw["actual_shear"] = True
@@ -258,13 +265,13 @@ def test_faults_end_in_a_safe_stop_within_bounded_time(runs, program, knee, name
     assert expected[name] in reason
 
 
-def test_a_push_no_force_can_balance_ends_in_a_safe_stop(program, knee) -> None:
+def test_a_push_no_force_can_balance_ends_in_a_safe_stop(program, knee, start_s) -> None:
     """A push three times the scenario's: the corrector cannot keep the knee shear within the
     limit and stops, its commanded states certified until then."""
     base = make_scenario("voluntary_push", program.designed.cycle.period, seed=0)
     strong = replace(base, torque_N_m={k: 3.0 * v for k, v in base.torque_N_m.items()})
     log = simulate(
-        program.designed, program.model, program.settings, [strong], 0.8, start_s=START_S, knee=knee
+        program.designed, program.model, program.settings, [strong], 0.8, start_s=start_s, knee=knee
     )[0]
     stop = log.first_time((State.SAFE_STOP,))
     assert stop is not None and strong.onset_s < stop < strong.onset_s + 0.5
@@ -282,7 +289,8 @@ def test_same_seed_same_run_and_seeds_jitter_the_scenario(program, knee) -> None
         make_scenario("force_spike", period, seed=3).onset_s
         != make_scenario("force_spike", period, seed=4).onset_s
     )
-    scenario = replace(make_scenario("sudden_flexion", period, seed=1), onset_s=START_S + 0.05)
+    start = make_scenario("nominal", period, seed=1).onset_s
+    scenario = replace(make_scenario("sudden_flexion", period, seed=1), onset_s=start + 0.05)
     a, b = (
         simulate(
             program.designed,
@@ -290,7 +298,7 @@ def test_same_seed_same_run_and_seeds_jitter_the_scenario(program, knee) -> None
             program.settings,
             [scenario],
             0.15,
-            start_s=START_S,
+            start_s=start,
             knee=knee,
             seed=5,
         )[0]
@@ -696,10 +704,8 @@ def test_cli_simulate_writes_the_log_and_the_figure(
         "stop_request",
         "--seed",
         "1",
-        "--start",
-        "2.5",
         "--duration",
-        "0.6",
+        "1.0",
         "--out",
         str(out),
     ]
@@ -722,7 +728,7 @@ def test_cli_simulate_writes_the_log_and_the_figure(
         "plate_moment_z_N_m",
     ):
         assert column in header
-    assert len(lines) == 1 + 600
+    assert len(lines) == 1 + 1000  # from 0.5 s before the onset (the default start)
     states = [line.split(",")[1] for line in lines[1:]]
     assert states[0] == "tracking" and states[-1] == "holding" and "safe_stop" in states
     assert (out / "simulation_stop_request.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -764,7 +770,7 @@ def test_cli_simulate_needs_a_design_folder(
 
 # ---- the simulated leg's knee reaction: every load it receives -------------------------------
 @pytest.fixture(scope="module")
-def accounted(program, knee):
+def accounted(program, knee, start_s):
     """A spasm and a push (tracking, correcting) and a stop (holding) on the simulated patient,
     with the simulated leg's own knee shear."""
     period = program.designed.cycle.period
@@ -776,7 +782,7 @@ def accounted(program, knee):
         program.settings,
         scenarios,
         1.5,
-        start_s=START_S,
+        start_s=start_s,
         knee=knee,
         actual_shear=True,
     )
@@ -882,11 +888,11 @@ def test_relaxed_hold_carries_the_exercised_dofs_with_little_shear(program, knee
         assert np.linalg.norm(hold.force_N) <= program.settings.robot.max_force_N
 
 
-def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee) -> None:
+def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee, start_s) -> None:
     online = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0)
     scenario = make_scenario("stop_request", program.designed.cycle.period, seed=0)
     corrector = Corrector(
-        program.designed, program.model, program.settings, online, knee=knee, start_s=START_S
+        program.designed, program.model, program.settings, online, knee=knee, start_s=start_s
     )
     log = simulate(
         program.designed,
@@ -894,7 +900,7 @@ def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee) -> No
         program.settings,
         [scenario],
         3.5,
-        start_s=START_S,
+        start_s=start_s,
         correctors=[corrector],
         actual_shear=True,
     )[0]
@@ -922,12 +928,14 @@ def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee) -> No
     reason="issue 18 is open: the relaxed-leg hold design can switch basins between control "
     "steps of the descent (a 19 N step in the commanded force on the quick design)",
 )
-def test_the_force_changes_continuously_through_the_stop_and_descent(program, knee) -> None:
+def test_the_force_changes_continuously_through_the_stop_and_descent(
+    program, knee, start_s
+) -> None:
     """No sudden release: the commanded force steps by less than 5 N per control cycle."""
     online = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0)
     scenario = make_scenario("stop_request", program.designed.cycle.period, seed=0)
     corrector = Corrector(
-        program.designed, program.model, program.settings, online, knee=knee, start_s=START_S
+        program.designed, program.model, program.settings, online, knee=knee, start_s=start_s
     )
     log = simulate(
         program.designed,
@@ -935,7 +943,7 @@ def test_the_force_changes_continuously_through_the_stop_and_descent(program, kn
         program.settings,
         [scenario],
         3.5,
-        start_s=START_S,
+        start_s=start_s,
         correctors=[corrector],
     )[0]
     assert np.abs(np.diff(log.force_command_N, axis=0)).max() < 5.0

@@ -25,7 +25,11 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    to it for which the model-predicted knee shear is within ``knee_shear_N`` (aiming at
    ``knee_shear_N − shear_margin_N``) both in the measured state and in the commanded state
    (each with the commanded acceleration), by the knee model's force slope
-   (:func:`~rehabplan.online.shear.correct_force`).
+   (:func:`~rehabplan.online.shear.correct_force`).  The measured state is certified under
+   the force the leg actually receives: the added force plus the robot's impedance force on
+   a leg away from its target, estimated as the measured force minus the last command's
+   (filtered, ``interaction_filter_s``); without it a leg springing back after a push carried
+   up to 50 N of impedance force the certificate did not see.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other
    (tracking), the measured state's certificate stands for both.  Each step starts from the
    previous step's correction, decayed toward the design (time constant ``force_relax_s`` at
@@ -170,8 +174,9 @@ class Command:
     q_estimate_rad, qd_estimate_rad_s : numpy.ndarray
         (m,) the estimated joint state (rad, rad/s).
     knee_shear_N : float
-        Largest model-predicted ‖knee shear‖ of the measured and commanded states under
-        ``force_N`` (N); NaN during a stop.
+        Largest model-predicted ‖knee shear‖ of the measured state (under ``force_N`` plus the
+        measured impedance force) and the commanded state (under ``force_N``) (N); NaN during
+        a stop.
     force_corrected : bool
         ``force_N`` differs from the program's designed force.
     reason : str or None
@@ -307,6 +312,7 @@ class Corrector:
             self.limits.upper_rad,
         )
         self._offset = np.zeros(3)
+        self._interaction = np.zeros(3)
         self._last_shear = 0.0
         self._relax = math.exp(-1.0 / (1000.0 * online.force_relax_s))
         self._same_angle = online.same_state_deg * DEG
@@ -454,6 +460,9 @@ class Corrector:
             and _max_abs_difference(qd_cmd, qd_est) <= self._same_speed
         ):
             states = states[:1]
+        # the measured state receives the robot's impedance force too; the commanded one, where
+        # the leg would be on target, only the added force
+        offsets = (self._interaction, np.zeros(3))
         correction = correct_force(
             self.knee,
             states,
@@ -463,6 +472,7 @@ class Corrector:
             self.max_force_N,
             self._warm[: len(states)],
             self.online.force_iterations,
+            offsets[: len(states)],
         )
         if not correction.ok and len(states) > 1:
             # the two states pull the force apart (a perturbation has moved the leg off the
@@ -476,6 +486,7 @@ class Corrector:
                 self.max_force_N,
                 self._warm[:1],
                 self.online.force_iterations,
+                offsets[:1],
             )
         self._warm = tuple(
             s.warm_start if s is not None else w
@@ -518,6 +529,11 @@ class Corrector:
         force = math.sqrt(values[0] ** 2 + values[1] ** 2 + values[2] ** 2)
         if force > self.max_force_N:
             return f"measured force {force:.0f} N over the robot's limit {self.max_force_N:g} N"
+        # the robot's impedance force on the leg: what it measures beyond what it was told to add
+        share = 1.0 if o.interaction_filter_s == 0.0 else min(1.0, 1e-3 / o.interaction_filter_s)
+        self._interaction = self._interaction + share * (
+            wrench[:3] - self._last.force_N - self._interaction
+        )
         if ts > t + 1e-9:
             return f"measurement timestamp {ts:.6f} s is ahead of the controller clock {t:.6f} s"
         if t - ts > o.stale_timeout_s:
@@ -684,7 +700,7 @@ class Corrector:
         reached = None
         for s in np.linspace(0.0, 1.0, samples)[1:]:
             state = path.state(path.t0_s + s * path.duration_s)
-            hold = self._hold_design(*state, warm, start=previous, polish=True)
+            hold = self._hold_design(*state, warm, start=previous, polish=True, continuous=True)
             if hold.state is None or not self._hold_certified(hold):
                 break
             warm, previous = hold.state.warm_start, hold
@@ -716,11 +732,14 @@ class Corrector:
         *,
         start: HoldForce | None = None,
         polish: bool = False,
+        continuous: bool = False,
     ) -> HoldForce:
         """The relaxed leg's hold (:func:`relaxed_hold_force`); uncertified if it fails, so that
         a stop never fails for want of it."""
         try:
-            return relaxed_hold_force(self.knee, q, qd, qdd, warm, start=start, polish=polish)
+            return relaxed_hold_force(
+                self.knee, q, qd, qdd, warm, start=start, polish=polish, continuous=continuous
+            )
         except Exception as exc:  # noqa: BLE001 - the stop goes on with the last force
             logger.error("rehabplan online corrector: hold design failed: %s", exc)
             return HoldForce(np.zeros(3), np.zeros(3), None)
@@ -737,7 +756,7 @@ class Corrector:
         if t >= descent.end_s:
             self._set_state(t, State.HOLDING, f"lowered and at rest ({stop.reason})")
             qd, qdd = np.zeros_like(qd), np.zeros_like(qdd)
-        hold = self._hold_design(q, qd, qdd, self._hold_warm, start=self._hold)
+        hold = self._hold_design(q, qd, qdd, self._hold_warm, start=self._hold, continuous=True)
         if hold.state is not None and self._hold_certified(hold):
             self._hold_warm = hold.state.warm_start
             self._hold = hold

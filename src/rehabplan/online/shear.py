@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TypeVar
 
@@ -610,6 +611,37 @@ def _all_present(items: tuple[_T | None, ...]) -> tuple[_T, ...] | None:
     return present if len(present) == len(items) else None
 
 
+SEARCH_STEPS_N = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+"""Step lengths (N) of :func:`correct_force`'s derivative-free fallback, shortest first (the
+force changes as little as it can)."""
+
+
+def _search_step(
+    solve: Callable[[np.ndarray, tuple[np.ndarray | None, ...]], tuple[KneeState | None, ...]],
+    force: np.ndarray,
+    starts: tuple[np.ndarray | None, ...],
+    worst_N: float,
+) -> tuple[np.ndarray, tuple[KneeState, ...]] | None:
+    """The force change along ±x, ±y, ±z that lowers the worst state's ‖shear‖ most below
+    ``worst_N`` (N), at the shortest of :data:`SEARCH_STEPS_N` where one does, with the states
+    there; ``None`` if none does (a compass search: it needs no slope, so it gets past a kink
+    in the shear)."""
+    for size in SEARCH_STEPS_N:
+        best: tuple[np.ndarray, tuple[KneeState, ...]] | None = None
+        best_N = worst_N
+        for direction in np.concatenate([np.eye(3), -np.eye(3)]):
+            step = size * direction
+            trial = _all_present(solve(force + step, starts))
+            if trial is None:
+                continue
+            value = max(r.magnitude_N for r in trial)
+            if value < best_N:
+                best, best_N = (step, trial), value
+        if best is not None:
+            return best
+    return None
+
+
 def correct_force(
     knee: KneeShearModel,
     states: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...],
@@ -619,6 +651,7 @@ def correct_force(
     max_force_N: float,
     warm: tuple[np.ndarray | None, ...],
     iterations: int = 4,
+    offsets: tuple[np.ndarray, ...] | None = None,
 ) -> ForceCorrection:
     """The force near ``base_force`` that keeps the predicted shear of every state within
     ``limit_N``, aiming at ``target_N``, by minimum-norm Newton steps on the worst state.
@@ -629,7 +662,11 @@ def correct_force(
     force_design's exact correction with the muscles' coupling in the slope, for all states at
     once — the measured and the commanded state may need opposite changes — so that it
     converges in a step or two; a step that does not lower the worst shear is halved (at most
-    :data:`BACKTRACKS` times), so each accepted step improves.  Steps stop once every state is
+    :data:`BACKTRACKS` times), so each accepted step improves.  Where the slopes mislead (the
+    shear kinks where a muscle group switches on or off, and the Newton step overshoots even
+    halved) a compass step along the force axes takes its place (:func:`_search_step`): without
+    it a force 20 N away that brings the shear to zero went unfound and a perturbation ended in
+    a stop (issue 18).  Steps stop once every state is
     within the target, or after ``iterations``; the
     force is accepted when every state is then within the limit (a correction that has not
     reached the target yet goes on at the next control step, from this force).
@@ -652,8 +689,16 @@ def correct_force(
         Warm-start multipliers per state (or None).
     iterations : int
         Correction steps at most.
+    offsets : tuple, optional
+        (3,) force (N) each state receives besides the corrected one, pelvis frame: for the
+        measured state, the robot's impedance force on a leg away from its target (the
+        measured force minus the last command's); zero by default.
+
+    The returned force is the added force; the shear of state i is that under force +
+    ``offsets[i]``, and the robot's force limit applies to the largest of them.
     """
     force = np.array(base_force, dtype=float)
+    extra = tuple(np.zeros(3) for _ in states) if offsets is None else offsets
     prepared = _all_present(tuple(knee.prepare(q, qd, qdd) for q, qd, qdd in states))
     if prepared is None:
         return ForceCorrection(
@@ -666,7 +711,7 @@ def correct_force(
         )
 
     def solve(f: np.ndarray, starts: tuple[np.ndarray | None, ...]) -> tuple[KneeState | None, ...]:
-        return tuple(knee.solve(p, f, w) for p, w in zip(prepared, starts))
+        return tuple(knee.solve(p, f + o, w) for p, o, w in zip(prepared, extra, starts))
 
     first = solve(force, tuple(warm))
     results = _all_present(first)
@@ -697,14 +742,20 @@ def correct_force(
         if delta is None:
             delta = np.linalg.lstsq(rows, np.minimum(aim, 0.99 * limit_N) - sizes, rcond=None)[0]
         accepted: tuple[KneeState, ...] | None = None
+        starts = tuple(r.warm_start for r in results)
         for _ in range(BACKTRACKS):
-            trial = _all_present(solve(force + delta, tuple(r.warm_start for r in results)))
+            trial = _all_present(solve(force + delta, starts))
             if trial is not None and max(r.magnitude_N for r in trial) < sizes.max():
                 accepted = trial
                 break
             delta = 0.5 * delta
         if accepted is None:
-            break  # no step improves the worst state: the slopes no longer describe it
+            # the slopes no longer describe the shear (a muscle group switching on or off
+            # makes it kink, and the Newton step overshoots): a derivative-free search
+            found = _search_step(solve, force, starts, float(sizes.max()))
+            if found is None:
+                break  # no nearby force lowers the worst state's shear
+            delta, accepted = found
         force, results, corrected = force + delta, accepted, True
         sizes = np.array([r.magnitude_N for r in results])
     shear = tuple(float(v) for v in sizes)
@@ -717,7 +768,7 @@ def correct_force(
             False,
             f"the knee shear cannot be brought within {limit_N:g} N (predicted {sizes.max():.1f} N)",
         )
-    magnitude = float(np.sqrt(force @ force))
+    magnitude = max(float(np.sqrt((force + o) @ (force + o))) for o in extra)
     if magnitude > max_force_N:
         return ForceCorrection(
             force,
@@ -802,6 +853,14 @@ HOLD_MOMENT_WEIGHT = 0.5
 """Weight of ‖M‖ against the knee shear (N of shear per N·m of plate moment)."""
 
 
+HOLD_CONTINUITY_WEIGHT = 1.0
+"""Weight of the change ‖(F, M) − (F, M)_start‖ from a nearby design against the knee shear
+(N of shear per N and per N·m), when the hold is redesigned along a moving posture: the
+least-shear design can jump between two basins of the (non-convex) objective from one control
+step to the next; tied to the previous step's design, it moves continuously with the posture
+(continuation), at the price of a slightly higher shear than the global optimum."""
+
+
 HOLD_SEARCH_STEPS = (8.0, 2.0, 0.5)
 """Step sizes (N, N·m) of the compass search that polishes the hold design: the shear's
 slope changes abruptly where a muscle group switches on or off, which stalls Gauss–Newton."""
@@ -816,6 +875,7 @@ def relaxed_hold_force(
     *,
     start: HoldForce | None = None,
     polish: bool = False,
+    continuous: bool = False,
 ) -> HoldForce:
     """The force and plate moment that carry a relaxed leg along (q, q̇, q̈) (m,) rad, rad/s,
     rad/s² with little knee shear: the force design with the patient's muscles faded out.
@@ -830,7 +890,10 @@ def relaxed_hold_force(
     model's slopes (muscles' response at the held DOFs included); a step that does not lower
     the objective ends the search.  ``start`` (a nearby design, e.g. the previous control
     step's) is projected onto the set and started from; ``polish`` adds a compass search
-    along the set's directions (:data:`HOLD_SEARCH_STEPS`), for the design of a hold.
+    along the set's directions (:data:`HOLD_SEARCH_STEPS`), for the design of a hold;
+    ``continuous`` (with ``start``) adds ``(w_c ‖x − x_start‖)²`` to the objective
+    (:data:`HOLD_CONTINUITY_WEIGHT`), so that a hold redesigned at every control step along a
+    path changes continuously.
 
     Returns
     -------
@@ -856,8 +919,14 @@ def relaxed_hold_force(
     def evaluate(x: np.ndarray, start: np.ndarray | None) -> KneeState | None:
         return knee.solve(knee.with_torque(prepared, axes.T @ x[3:]), x[:3], start)
 
+    anchor = None if start is None else np.concatenate([start.force_N, start.moment_N_m])
+    tie = HOLD_CONTINUITY_WEIGHT if continuous and anchor is not None else 0.0
+
     def objective(state: KneeState, x: np.ndarray) -> float:
-        return float(state.shear_N @ state.shear_N + np.sum((weights * x) ** 2))
+        value = float(state.shear_N @ state.shear_N + np.sum((weights * x) ** 2))
+        if anchor is not None and tie:
+            value += tie**2 * float(np.sum((x - anchor) ** 2))
+        return value
 
     z = np.zeros(null.shape[1])
     if start is not None:
@@ -875,9 +944,11 @@ def relaxed_hold_force(
         slope = np.concatenate(
             [knee.slope(state), knee.slope(replace(state, prepared=moment_prepared))], axis=1
         )
-        # minimise ‖shear + slope (N dz)‖² + ‖W (x + N dz)‖² over dz
-        rows = np.concatenate([slope @ null, weights[:, None] * null])
-        rhs = -np.concatenate([state.shear_N, weights * x])
+        # minimise ‖shear + slope (N dz)‖² + ‖W (x + N dz)‖² (+ w_c² ‖x + N dz − x_start‖²)
+        rows = np.concatenate([slope @ null, weights[:, None] * null, tie * null])
+        rhs = -np.concatenate(
+            [state.shear_N, weights * x, tie * (x - (x if anchor is None else anchor))]
+        )
         step = np.linalg.lstsq(rows, rhs, rcond=None)[0]
         for _ in range(BACKTRACKS + 1):
             trial = particular + null @ (z + step)
