@@ -888,13 +888,15 @@ def test_relaxed_hold_carries_the_exercised_dofs_with_little_shear(program, knee
         assert np.linalg.norm(hold.force_N) <= program.settings.robot.max_force_N
 
 
-def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee, start_s) -> None:
+@pytest.fixture(scope="module")
+def lowered(program, knee, start_s):
+    """A stop request held 0.3 s, then lowered at 40 deg/s, with the simulated leg's shear."""
     online = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0)
     scenario = make_scenario("stop_request", program.designed.cycle.period, seed=0)
     corrector = Corrector(
         program.designed, program.model, program.settings, online, knee=knee, start_s=start_s
     )
-    log = simulate(
+    return simulate(
         program.designed,
         program.model,
         program.settings,
@@ -904,18 +906,22 @@ def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee, start
         correctors=[corrector],
         actual_shear=True,
     )[0]
+
+
+def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee, lowered) -> None:
+    log = lowered
     states = [e.state for e in log.events]
     assert states[:3] == [State.SAFE_STOP, State.HOLDING, State.LOWERING], log.events
     lowering = np.array([s is State.LOWERING for s in log.state])
     assert lowering.any() and log.state[-1] is State.HOLDING
     assert np.abs(log.qd_command[lowering]).max() <= 40.0 * DEG
     limit = program.settings.limits.knee_shear_N
-    # the hold at the stop posture (before lowering) keeps the simulated shear within the
-    # limit; once lowered toward the straight leg it may not (docs/method.md, section 17)
-    first_hold = np.array([s is State.HOLDING for s in log.state]) & (
-        log.time_s < log.first_time((State.LOWERING,))
-    )
-    assert np.nanmax(log.knee_shear_actual_N[first_hold]) <= limit + ACTUAL_TOLERANCE_N
+    # the simulated leg's shear stays within the limit in the hold, through the descent and
+    # in the hold where it ends (the descent stops where the relaxed hold is no longer
+    # certified, above the straight leg: docs/method.md, section 17)
+    still = np.array([s in (State.HOLDING, State.LOWERING) for s in log.state])
+    assert np.isfinite(log.knee_shear_actual_N[still]).all()
+    assert np.nanmax(log.knee_shear_actual_N[still]) <= limit + ACTUAL_TOLERANCE_N
     assert np.nanmax(log.knee_shear_command_N[lowering]) <= limit
     # lowered toward the start posture on the bed: no joint moves away from it
     rest = np.array(program.settings.exercise.posture_rad())[knee.table.joint_index]
@@ -924,29 +930,13 @@ def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee, start
     assert np.abs(log.q_command[-1] - start).max() > 1.0 * DEG
 
 
-@pytest.mark.xfail(
-    reason="issue 18 is open: the relaxed-leg hold design can switch basins between control "
-    "steps of the descent (a 19 N step in the commanded force on the quick design)",
-)
-def test_the_force_changes_continuously_through_the_stop_and_descent(
-    program, knee, start_s
-) -> None:
-    """No sudden release: the commanded force steps by less than 5 N per control cycle."""
-    online = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0)
-    scenario = make_scenario("stop_request", program.designed.cycle.period, seed=0)
-    corrector = Corrector(
-        program.designed, program.model, program.settings, online, knee=knee, start_s=start_s
-    )
-    log = simulate(
-        program.designed,
-        program.model,
-        program.settings,
-        [scenario],
-        3.5,
-        start_s=start_s,
-        correctors=[corrector],
-    )[0]
-    assert np.abs(np.diff(log.force_command_N, axis=0)).max() < 5.0
+def test_the_force_changes_continuously_through_the_stop_and_descent(lowered) -> None:
+    """No sudden release: the commanded force steps by less than 2 N per control cycle through
+    the stop's ramp, the hold and the descent (the hold redesigned at every step follows its
+    basin: docs/method.md, section 17)."""
+    log = lowered
+    assert State.LOWERING in log.state
+    assert np.abs(np.diff(log.force_command_N, axis=0)).max() < 2.0
 
 
 def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -> None:
@@ -1028,12 +1018,6 @@ def sweeps(request) -> dict[str, dict[str, list]]:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    run=False,
-    reason="issue 18 is open: on main (kernel, analytic E_tau and online margin merged) the "
-    "perturbations return to tracking in 0 of 10 seeds for some cases and the simulated shear "
-    "reaches 27.8-29.5 N outside the perturbation window; run with --runxfail (about 9 min)",
-)
 @pytest.mark.parametrize("which", ["quick", "demo"])
 @pytest.mark.parametrize("name", PERTURBATIONS)
 def test_perturbations_over_seeds_return_to_the_program_within_the_limit(

@@ -27,9 +27,11 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    (each with the commanded acceleration), by the knee model's force slope
    (:func:`~rehabplan.online.shear.correct_force`).  The measured state is certified under
    the force the leg actually receives: the added force plus the robot's impedance force on
-   a leg away from its target, estimated as the measured force minus the last command's
-   (filtered, ``interaction_filter_s``); without it a leg springing back after a push carried
-   up to 50 N of impedance force the certificate did not see.
+   a leg away from its target, estimated as the measured force minus the last command's, and
+   the foot plate's measured moment beyond the commanded one (its rotational impedance on a
+   foot whose orientation lags), both filtered (``interaction_filter_s``).  Without them a leg
+   lagging its target by under a degree carried 2 N·m of plate moment that the certificate
+   did not see, and the simulated shear ran 9 N over the certified one.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other
    (tracking), the measured state's certificate stands for both.  Each step starts from the
    previous step's correction, decayed toward the design (time constant ``force_relax_s`` at
@@ -292,6 +294,8 @@ class Corrector:
         )
         # the knee model's foot kinematics: one cache of recent frames for both
         self.kinematics: FootKinematics = self.knee.kinematics
+        # a measured moment, pelvis frame -> right-leg frame (a mirror flips a moment's sign)
+        self._moment_flip = float(np.prod(self.kinematics.mirror)) * self.kinematics.mirror
         self._dof_low, self._dof_high = (
             model.dof_ranges[self.joints, 0],
             model.dof_ranges[self.joints, 1],
@@ -313,6 +317,7 @@ class Corrector:
         )
         self._offset = np.zeros(3)
         self._interaction = np.zeros(3)
+        self._interaction_moment = np.zeros(3)  # right-leg frame
         self._last_shear = 0.0
         self._relax = math.exp(-1.0 / (1000.0 * online.force_relax_s))
         self._same_angle = online.same_state_deg * DEG
@@ -463,6 +468,9 @@ class Corrector:
         # the measured state receives the robot's impedance force too; the commanded one, where
         # the leg would be on target, only the added force
         offsets = (self._interaction, np.zeros(3))
+        full = self.posture.copy()
+        full[self.joints] = q_est
+        torques = (self.kinematics.frame(full).axes.T @ self._interaction_moment, np.zeros(7))
         correction = correct_force(
             self.knee,
             states,
@@ -473,6 +481,7 @@ class Corrector:
             self._warm[: len(states)],
             self.online.force_iterations,
             offsets[: len(states)],
+            torques[: len(states)],
         )
         if not correction.ok and len(states) > 1:
             # the two states pull the force apart (a perturbation has moved the leg off the
@@ -487,6 +496,7 @@ class Corrector:
                 self._warm[:1],
                 self.online.force_iterations,
                 offsets[:1],
+                torques[:1],
             )
         self._warm = tuple(
             s.warm_start if s is not None else w
@@ -533,6 +543,12 @@ class Corrector:
         share = 1.0 if o.interaction_filter_s == 0.0 else min(1.0, 1e-3 / o.interaction_filter_s)
         self._interaction = self._interaction + share * (
             wrench[:3] - self._last.force_N - self._interaction
+        )
+        # and the foot plate's moment beyond the commanded one (the plate's rotational
+        # impedance on a foot whose orientation lags its target), in the right-leg frame
+        plate = self._moment_flip * wrench[3:]
+        self._interaction_moment = self._interaction_moment + share * (
+            plate - self._last.moment_N_m - self._interaction_moment
         )
         if ts > t + 1e-9:
             return f"measurement timestamp {ts:.6f} s is ahead of the controller clock {t:.6f} s"

@@ -339,6 +339,8 @@ def simulate(
     q0, qd0, _ = correctors[0].path.state(start_s)
     q, qd = np.tile(q0, (p, 1)), np.tile(qd0, (p, 1))
     applied = np.tile(correctors[0].design_force(start_s), (p, 1))
+    applied_moment = np.zeros((p, 3))  # the foot plate's, right-leg frame
+    flip = float(np.prod(kin.mirror)) * kin.mirror  # right-leg frame -> pelvis frame, a moment
     noise = np.zeros((p, m))
     noise_gain = np.exp(-sim.dt_s / sim.muscle_noise_time_s)
     noise_kick = sim.muscle_noise_N_m * np.sqrt(1.0 - noise_gain**2)
@@ -386,7 +388,7 @@ def simulate(
             wrench = np.concatenate(
                 [
                     applied[i] + rng.normal(0.0, sim.force_noise_N, 3),
-                    rng.normal(0.0, sim.torque_noise_N_m, 3),
+                    flip * applied_moment[i] + rng.normal(0.0, sim.torque_noise_N_m, 3),
                 ]
             )
             measured = Measurement(
@@ -419,6 +421,7 @@ def simulate(
             moment = command.moment_N_m + _plate_moment(
                 kin, patient, foot, qd[i], command, turn_stiffness, turn_damping
             )
+            applied_moment[i] = moment
             if stopped:
                 drive[i] *= relax
             noise[i] = noise_gain * noise[i] + noise_kick * rng.standard_normal(m)

@@ -652,6 +652,7 @@ def correct_force(
     warm: tuple[np.ndarray | None, ...],
     iterations: int = 4,
     offsets: tuple[np.ndarray, ...] | None = None,
+    torques: tuple[np.ndarray, ...] | None = None,
 ) -> ForceCorrection:
     """The force near ``base_force`` that keeps the predicted shear of every state within
     ``limit_N``, aiming at ``target_N``, by minimum-norm Newton steps on the worst state.
@@ -693,6 +694,10 @@ def correct_force(
         (3,) force (N) each state receives besides the corrected one, pelvis frame: for the
         measured state, the robot's impedance force on a leg away from its target (the
         measured force minus the last command's); zero by default.
+    torques : tuple, optional
+        (7,) generalised torque (N·m) each state receives besides the force, e.g. the foot
+        plate's moment mapped through the joint axes (:meth:`KneeShearModel.with_torque`);
+        none by default.
 
     The returned force is the added force; the shear of state i is that under force +
     ``offsets[i]``, and the robot's force limit applies to the largest of them.
@@ -700,6 +705,8 @@ def correct_force(
     force = np.array(base_force, dtype=float)
     extra = tuple(np.zeros(3) for _ in states) if offsets is None else offsets
     prepared = _all_present(tuple(knee.prepare(q, qd, qdd) for q, qd, qdd in states))
+    if prepared is not None and torques is not None:
+        prepared = tuple(knee.with_torque(p, t) for p, t in zip(prepared, torques))
     if prepared is None:
         return ForceCorrection(
             force,
