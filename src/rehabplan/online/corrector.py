@@ -83,6 +83,7 @@ from rehabplan.online.path import (
 )
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.shear import (
+    ForceCorrection,
     HoldForce,
     KneeShearModel,
     KneeTable,
@@ -502,6 +503,15 @@ class Corrector:
             s.warm_start if s is not None else w
             for w, s in itertools.zip_longest(self._warm, correction.states)
         )
+        if not correction.ok and any(
+            self._interaction_moment.tolist() + self._interaction.tolist()
+        ):
+            # the robot's own impedance loads, on a leg pushed off its target, are what the
+            # certificate cannot absorb: yield to the leg (a blend from its measured state, at
+            # its measured velocity, so that the impedance loads vanish) and certify that
+            yielded = self._yield(t, q_est, qd_est, deviation_now, base)
+            if yielded is not None:
+                (q_cmd, qd_cmd, qdd_cmd), correction = yielded
         if not correction.ok:
             return self._fail_safe(t, correction.reason)
         self._offset = correction.force_N - design
@@ -516,6 +526,44 @@ class Corrector:
             corrected=any(self._offset.tolist()),
         )
         return self._last
+
+    def _yield(
+        self, t: float, q_est: np.ndarray, qd_est: np.ndarray, deviation: float, base: np.ndarray
+    ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ForceCorrection] | None:
+        """Re-plan from the measured state (re-anchored at the measured angles and velocity,
+        from zero acceleration) and certify the measured state without impedance loads; the
+        new commanded state and its certificate, or ``None`` if no blend or no force does."""
+        velocity = np.clip(qd_est, -self._speed_keep, self._speed_keep)
+        blend = plan_blend(
+            t, q_est, velocity, np.zeros_like(q_est), self.path, self._blends, self._blend_limits
+        )
+        if blend is None:
+            return None
+        reference = blend.state(t)
+        correction = correct_force(
+            self.knee,
+            ((q_est, qd_est, reference[2]),),
+            base,
+            self.shear_target_N,
+            self.shear_limit_N,
+            self.max_force_N,
+            self._warm[:1],
+            self.online.force_iterations,
+        )
+        if not correction.ok:
+            return None
+        self._blend = blend
+        self.replans += 1
+        self._interaction = np.zeros(3)
+        self._interaction_moment = np.zeros(3)
+        self._set_state(
+            t,
+            State.CORRECTING,
+            f"yielded to the leg {deviation / DEG:.1f}° off its path: the robot's impedance loads "
+            f"would take the knee shear over the limit (a {blend.duration_s:.2f} s blend)",
+            always=True,
+        )
+        return reference, correction
 
     def _estimate(self, t: float, measured: Measurement) -> str | None:
         """Update the joint-state estimate from ``measured``; the fault, if any."""

@@ -722,6 +722,16 @@ def correct_force(
 
     first = solve(force, tuple(warm))
     results = _all_present(first)
+    for offset in extra if results is None else ():
+        # the muscles cannot balance a state under the force plus its offset (the impedance
+        # force on a leg pushed away, say): start instead from the force whose sum with that
+        # offset is the base force
+        if not np.any(offset):
+            continue
+        retry = solve(force - offset, tuple(warm))
+        if _all_present(retry) is not None:
+            force, first, results = force - offset, retry, _all_present(retry)
+            break
     if results is None:
         return ForceCorrection(
             force,
@@ -810,18 +820,17 @@ def min_norm_step(rows: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
                 a = rows[list(active)]
                 gram = a @ a.T
                 try:
-                    mult = _solve(
-                        gram + 1e-12 * max(float(np.trace(gram)), 1e-300) * np.eye(size),
-                        bounds[list(active)],
-                    )
+                    mult = _solve(gram, bounds[list(active)])
                 except np.linalg.LinAlgError:
-                    continue
+                    continue  # dependent normals: a smaller active set stands for them
                 if not np.all(np.isfinite(mult)) or np.any(
                     mult > 1e-12
                 ):  # degenerate, or a wrong sign
                     continue
                 x = a.T @ mult
-            if np.all(rows @ x <= bounds + 1e-9) and (best is None or x @ x < best @ best):
+            # feasible to rounding, relative to the size of the terms
+            slack = 1e-9 * (1.0 + np.abs(rows) @ np.abs(x) + np.abs(bounds))
+            if np.all(rows @ x <= bounds + slack) and (best is None or x @ x < best @ best):
                 best = x
         if best is not None:
             return best
