@@ -29,7 +29,10 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    the force the leg actually receives: the added force plus the robot's impedance force on
    a leg away from its target, estimated as the measured force minus the last command's, and
    the foot plate's measured moment beyond the commanded one (its rotational impedance on a
-   foot whose orientation lags), both filtered (``interaction_filter_s``).  Without them a leg
+   foot whose orientation lags), both filtered (``interaction_filter_s``).  When no force
+   certifies those loads (a leg pushed off its path: they are the robot resisting the
+   perturbation), the commanded loads are certified instead, as without them; only if that
+   fails too does it stop.  Without them a leg
    lagging its target by under a degree carried 2 N·m of plate moment that the certificate
    did not see, and the simulated shear ran 9 N over the certified one.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other
@@ -83,7 +86,6 @@ from rehabplan.online.path import (
 )
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.shear import (
-    ForceCorrection,
     HoldForce,
     KneeShearModel,
     KneeTable,
@@ -466,52 +468,45 @@ class Corrector:
             and _max_abs_difference(qd_cmd, qd_est) <= self._same_speed
         ):
             states = states[:1]
-        # the measured state receives the robot's impedance force too; the commanded one, where
-        # the leg would be on target, only the added force
-        offsets = (self._interaction, np.zeros(3))
+        # the measured state receives the robot's impedance force and plate moment too; the
+        # commanded one, where the leg would be on target, only the added force
         full = self.posture.copy()
         full[self.joints] = q_est
-        torques = (self.kinematics.frame(full).axes.T @ self._interaction_moment, np.zeros(7))
-        correction = correct_force(
-            self.knee,
-            states,
-            base,
-            self.shear_target_N,
-            self.shear_limit_N,
-            self.max_force_N,
-            self._warm[: len(states)],
-            self.online.force_iterations,
-            offsets[: len(states)],
-            torques[: len(states)],
+        loaded = (
+            (self._interaction, np.zeros(3)),
+            (self.kinematics.frame(full).axes.T @ self._interaction_moment, np.zeros(7)),
         )
-        if not correction.ok and len(states) > 1:
-            # the two states pull the force apart (a perturbation has moved the leg off the
-            # commanded state): certify the leg's own, measured state, the one the knee is in
+        free = ((np.zeros(3), np.zeros(3)), (np.zeros(7), np.zeros(7)))
+        # in order: both states with the impedance loads; the leg's own, measured state alone
+        # (the two states pull the force apart when a perturbation has moved the leg off the
+        # commanded state); then the same without the impedance loads (during a perturbation
+        # they are its own effect, the robot resisting it, which no added force can absorb:
+        # the certificate is then the commanded loads')
+        counts = (len(states), 1) if len(states) > 1 else (1,)
+        loads = (
+            (loaded, free)
+            if any(self._interaction.tolist() + self._interaction_moment.tolist())
+            else (loaded,)
+        )
+        for (offsets, torques), count in itertools.product(loads, counts):
             correction = correct_force(
                 self.knee,
-                states[:1],
+                states[:count],
                 base,
                 self.shear_target_N,
                 self.shear_limit_N,
                 self.max_force_N,
-                self._warm[:1],
+                self._warm[:count],
                 self.online.force_iterations,
-                offsets[:1],
-                torques[:1],
+                offsets[:count],
+                torques[:count],
             )
+            if correction.ok:
+                break
         self._warm = tuple(
             s.warm_start if s is not None else w
             for w, s in itertools.zip_longest(self._warm, correction.states)
         )
-        if not correction.ok and any(
-            self._interaction_moment.tolist() + self._interaction.tolist()
-        ):
-            # the robot's own impedance loads, on a leg pushed off its target, are what the
-            # certificate cannot absorb: yield to the leg (a blend from its measured state, at
-            # its measured velocity, so that the impedance loads vanish) and certify that
-            yielded = self._yield(t, q_est, qd_est, deviation_now, base)
-            if yielded is not None:
-                (q_cmd, qd_cmd, qdd_cmd), correction = yielded
         if not correction.ok:
             return self._fail_safe(t, correction.reason)
         self._offset = correction.force_N - design
@@ -526,44 +521,6 @@ class Corrector:
             corrected=any(self._offset.tolist()),
         )
         return self._last
-
-    def _yield(
-        self, t: float, q_est: np.ndarray, qd_est: np.ndarray, deviation: float, base: np.ndarray
-    ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ForceCorrection] | None:
-        """Re-plan from the measured state (re-anchored at the measured angles and velocity,
-        from zero acceleration) and certify the measured state without impedance loads; the
-        new commanded state and its certificate, or ``None`` if no blend or no force does."""
-        velocity = np.clip(qd_est, -self._speed_keep, self._speed_keep)
-        blend = plan_blend(
-            t, q_est, velocity, np.zeros_like(q_est), self.path, self._blends, self._blend_limits
-        )
-        if blend is None:
-            return None
-        reference = blend.state(t)
-        correction = correct_force(
-            self.knee,
-            ((q_est, qd_est, reference[2]),),
-            base,
-            self.shear_target_N,
-            self.shear_limit_N,
-            self.max_force_N,
-            self._warm[:1],
-            self.online.force_iterations,
-        )
-        if not correction.ok:
-            return None
-        self._blend = blend
-        self.replans += 1
-        self._interaction = np.zeros(3)
-        self._interaction_moment = np.zeros(3)
-        self._set_state(
-            t,
-            State.CORRECTING,
-            f"yielded to the leg {deviation / DEG:.1f}° off its path: the robot's impedance loads "
-            f"would take the knee shear over the limit (a {blend.duration_s:.2f} s blend)",
-            always=True,
-        )
-        return reference, correction
 
     def _estimate(self, t: float, measured: Measurement) -> str | None:
         """Update the joint-state estimate from ``measured``; the fault, if any."""
