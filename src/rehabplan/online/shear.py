@@ -651,7 +651,6 @@ def correct_force(
     max_force_N: float,
     warm: tuple[np.ndarray | None, ...],
     iterations: int = 4,
-    offsets: tuple[np.ndarray, ...] | None = None,
     torques: tuple[np.ndarray, ...] | None = None,
 ) -> ForceCorrection:
     """The force near ``base_force`` that keeps the predicted shear of every state within
@@ -690,20 +689,12 @@ def correct_force(
         Warm-start multipliers per state (or None).
     iterations : int
         Correction steps at most.
-    offsets : tuple, optional
-        (3,) force (N) each state receives besides the corrected one, pelvis frame: for the
-        measured state, the robot's impedance force on a leg away from its target (the
-        measured force minus the last command's); zero by default.
     torques : tuple, optional
         (7,) generalised torque (N·m) each state receives besides the force, e.g. the foot
         plate's moment mapped through the joint axes (:meth:`KneeShearModel.with_torque`);
         none by default.
-
-    The returned force is the added force; the shear of state i is that under force +
-    ``offsets[i]``, and the robot's force limit applies to the largest of them.
     """
     force = np.array(base_force, dtype=float)
-    extra = tuple(np.zeros(3) for _ in states) if offsets is None else offsets
     prepared = _all_present(tuple(knee.prepare(q, qd, qdd) for q, qd, qdd in states))
     if prepared is not None and torques is not None:
         prepared = tuple(knee.with_torque(p, t) for p, t in zip(prepared, torques))
@@ -718,20 +709,10 @@ def correct_force(
         )
 
     def solve(f: np.ndarray, starts: tuple[np.ndarray | None, ...]) -> tuple[KneeState | None, ...]:
-        return tuple(knee.solve(p, f + o, w) for p, o, w in zip(prepared, extra, starts))
+        return tuple(knee.solve(p, f, w) for p, w in zip(prepared, starts))
 
     first = solve(force, tuple(warm))
     results = _all_present(first)
-    for offset in extra if results is None else ():
-        # the muscles cannot balance a state under the force plus its offset (the impedance
-        # force on a leg pushed away, say): start instead from the force whose sum with that
-        # offset is the base force
-        if not np.any(offset):
-            continue
-        retry = solve(force - offset, tuple(warm))
-        if _all_present(retry) is not None:
-            force, first, results = force - offset, retry, _all_present(retry)
-            break
     if results is None:
         return ForceCorrection(
             force,
@@ -785,7 +766,7 @@ def correct_force(
             False,
             f"the knee shear cannot be brought within {limit_N:g} N (predicted {sizes.max():.1f} N)",
         )
-    magnitude = max(float(np.sqrt((force + o) @ (force + o))) for o in extra)
+    magnitude = float(np.sqrt(force @ force))
     if magnitude > max_force_N:
         return ForceCorrection(
             force,
