@@ -16,7 +16,7 @@ fixed order, that has its property:
 - ``lateral``: with 64 samples per cycle, the first random plan (``numpy`` generator seeded
   ``LATERAL_SEED``, a mostly medio-lateral initial force) on which eq. 7 converges on at least 20
   frames, at least one of them in 5 steps or more;
-- ``zero_margin``: with ``robot.shear_margin_N = 0`` and 32 samples, the first random plan
+- ``zero_margin``: with ``robot.shear_margin_N = 0`` (and ``online_margin_N = 0``) and 32 samples, the first random plan
   (generator seeded ``ZERO_MARGIN_SEED``) that is feasible with at least 3 frames converged by
   eq. 7 (they approach the limit from above).
 
@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FILE = "force_design_plans.json"
 QUICK = {"exercise": {"samples_per_cycle": 32, "search_samples_per_cycle": 16}}
 LATERAL_SETTINGS = {"exercise": {"samples_per_cycle": 64}}
-ZERO_MARGIN_SETTINGS = QUICK | {"robot": {"shear_margin_N": 0.0}}
+ZERO_MARGIN_SETTINGS = QUICK | {"robot": {"shear_margin_N": 0.0, "online_margin_N": 0.0}}
 LATERAL_SEED, ZERO_MARGIN_SEED = 7, 8
 MAX_DRAWS = 400
 

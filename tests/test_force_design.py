@@ -141,7 +141,9 @@ def test_zero_margin_design_does_not_exceed_the_limit(standard_model: rp.LegMode
     # Regression: eq. 7 approaches the target from above and the design stopped within
     # 1e-9 × target (2.5e-8 N) of it; with shear_margin_N = 0 accepted frames then exceeded the
     # limit by ~1e-8 N and evaluate() rejected the whole plan on knee_shear_N ≈ −5e-9 N.
-    settings = settings_from_dict(QUICK | {"robot": {"shear_margin_N": 0.0}})
+    settings = settings_from_dict(
+        QUICK | {"robot": {"shear_margin_N": 0.0, "online_margin_N": 0.0}}
+    )
     ev = evaluate(ZERO_MARGIN_PLAN, standard_model, settings)
     assert np.count_nonzero(ev.design.method == Method.EQ7) >= 3, REGENERATE
     assert ev.design.feasible.all() and ev.feasible
@@ -171,14 +173,21 @@ def test_paper_example_is_corrected_in_a_bounded_number_of_steps(paper) -> None:
     d = ev.design
     f0 = np.tile(_initial_force(plan), (analysis.n_frames, 1))
     dist = solve_muscles(analysis, muscles, f0)
-    target = settings.limits.knee_shear_N - settings.robot.shear_margin_N
+    target = (
+        settings.limits.knee_shear_N
+        - settings.robot.shear_margin_N
+        - settings.robot.online_margin_N
+    )
     initial = analysis.knee_load(dist.forces, f0).shear_magnitude_N
     corrected = initial > target + 1e-9
     assert corrected.sum() >= 100  # the initial force needs correction on most frames
     np.testing.assert_array_equal(d.method == Method.INITIAL, ~corrected)
     assert ev.feasible and d.feasible.all()
     assert d.iterations[~corrected].max() == 0
-    assert 1 <= d.iterations[corrected].min() and d.iterations.max() <= 4
+    # within the exact fallback's own bound (5 steps at most on the demo plan with the 2 N online margin)
+    assert (
+        1 <= d.iterations[corrected].min() and d.iterations.max() <= settings.robot.max_exact_steps
+    )
     # what eq. 7's first step does on these frames (the update the design tries first)
     shear = _shear_pelvis(analysis, dist.forces, f0)
     u0 = f0 / np.linalg.norm(f0, axis=1)[:, None]
@@ -207,7 +216,11 @@ def test_eq7_converges_along_the_initial_force_with_the_designs_steps(
     rows = np.flatnonzero(d.method == Method.EQ7)
     assert rows.size >= 20 and d.iterations[rows].max() >= 5  # multi-step convergence
     analysis = _analysis(standard_model, ev, settings).take(rows)
-    target = settings.limits.knee_shear_N - settings.robot.shear_margin_N
+    target = (
+        settings.limits.knee_shear_N
+        - settings.robot.shear_margin_N
+        - settings.robot.online_margin_N
+    )
     u0 = _initial_force(plan) / plan.force_N
     # eq. 7 written out: F <- F + (|F_tau| - target)(û_tau . u0) u0, muscles recomputed after each step
     force = np.tile(_initial_force(plan), (rows.size, 1))
@@ -292,7 +305,11 @@ def test_exact_fallback_against_a_direct_search(paper, which: int) -> None:
     frame = EXACT_FRAMES[which]
     d = ev.design
     assert d.method[frame] == Method.EXACT, REGENERATE
-    target = settings.limits.knee_shear_N - settings.robot.shear_margin_N
+    target = (
+        settings.limits.knee_shear_N
+        - settings.robot.shear_margin_N
+        - settings.robot.online_margin_N
+    )
     f0 = _initial_force(plan)
     fallback = d.f_ext[frame]
     assert _shear(analysis, muscles, frame, fallback)[0] <= target + 1e-9
