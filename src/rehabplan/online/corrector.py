@@ -25,12 +25,7 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    to it for which the model-predicted knee shear is within ``knee_shear_N`` (aiming at
    ``knee_shear_N − shear_margin_N``) both in the measured state and in the commanded state
    (each with the commanded acceleration), by the knee model's force slope
-   (:func:`~rehabplan.online.shear.correct_force`).  The measured state is certified with
-   the foot plate's measured moment beyond the commanded one (the plate's rotational
-   impedance on a foot whose orientation lags its target; filtered, ``interaction_filter_s``),
-   a load the muscles must balance at the held DOFs.  When no force certifies it (a leg
-   pushed off its path: the moment is then the robot resisting the perturbation), the
-   commanded loads are certified instead; only if that fails too does it stop.  Without them a leg
+   (:func:`~rehabplan.online.shear.correct_force`).  Without them a leg
    lagging its target by under a degree carried 2 N·m of plate moment that the certificate
    did not see, and the simulated shear ran 9 N over the certified one.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other
@@ -177,9 +172,8 @@ class Command:
     q_estimate_rad, qd_estimate_rad_s : numpy.ndarray
         (m,) the estimated joint state (rad, rad/s).
     knee_shear_N : float
-        Largest model-predicted ‖knee shear‖ of the measured state (under ``force_N`` and,
-        where it can be certified, the measured plate moment) and the commanded state (under
-        ``force_N``) (N); NaN during a stop.
+        Largest model-predicted ‖knee shear‖ of the measured and commanded states under
+        ``force_N`` (N); NaN during a stop.
     force_corrected : bool
         ``force_N`` differs from the program's designed force.
     reason : str or None
@@ -295,8 +289,6 @@ class Corrector:
         )
         # the knee model's foot kinematics: one cache of recent frames for both
         self.kinematics: FootKinematics = self.knee.kinematics
-        # a measured moment, pelvis frame -> right-leg frame (a mirror flips a moment's sign)
-        self._moment_flip = float(np.prod(self.kinematics.mirror)) * self.kinematics.mirror
         self._dof_low, self._dof_high = (
             model.dof_ranges[self.joints, 0],
             model.dof_ranges[self.joints, 1],
@@ -317,7 +309,6 @@ class Corrector:
             self.limits.upper_rad,
         )
         self._offset = np.zeros(3)
-        self._interaction_moment = np.zeros(3)  # right-leg frame
         self._last_shear = 0.0
         self._relax = math.exp(-1.0 / (1000.0 * online.force_relax_s))
         self._same_angle = online.same_state_deg * DEG
@@ -465,35 +456,29 @@ class Corrector:
             and _max_abs_difference(qd_cmd, qd_est) <= self._same_speed
         ):
             states = states[:1]
-        # the measured state receives the foot plate's impedance moment too (the commanded one,
-        # where the leg would be on target, does not).  The impedance *force* is left out on
-        # purpose: certified, the correction cancels it and the robot stops resisting a push
-        # (a voluntary push then walked the demo's leg to the 30° safe-deviation bound)
-        full = self.posture.copy()
-        full[self.joints] = q_est
-        loaded = (self.kinematics.frame(full).axes.T @ self._interaction_moment, np.zeros(7))
-        free = (np.zeros(7), np.zeros(7))
-        # in order: both states with the impedance loads; the leg's own, measured state alone
-        # (the two states pull the force apart when a perturbation has moved the leg off the
-        # commanded state); then the same without the impedance loads (during a perturbation
-        # they are its own effect, the robot resisting it, which no added force can absorb:
-        # the certificate is then the commanded loads')
-        counts = (len(states), 1) if len(states) > 1 else (1,)
-        loads = (loaded, free) if any(self._interaction_moment.tolist()) else (loaded,)
-        for torques, count in itertools.product(loads, counts):
+        correction = correct_force(
+            self.knee,
+            states,
+            base,
+            self.shear_target_N,
+            self.shear_limit_N,
+            self.max_force_N,
+            self._warm[: len(states)],
+            self.online.force_iterations,
+        )
+        if not correction.ok and len(states) > 1:
+            # the two states pull the force apart (a perturbation has moved the leg off the
+            # commanded state): certify the leg's own, measured state, the one the knee is in
             correction = correct_force(
                 self.knee,
-                states[:count],
+                states[:1],
                 base,
                 self.shear_target_N,
                 self.shear_limit_N,
                 self.max_force_N,
-                self._warm[:count],
+                self._warm[:1],
                 self.online.force_iterations,
-                torques[:count],
             )
-            if correction.ok:
-                break
         self._warm = tuple(
             s.warm_start if s is not None else w
             for w, s in itertools.zip_longest(self._warm, correction.states)
@@ -535,13 +520,6 @@ class Corrector:
         force = math.sqrt(values[0] ** 2 + values[1] ** 2 + values[2] ** 2)
         if force > self.max_force_N:
             return f"measured force {force:.0f} N over the robot's limit {self.max_force_N:g} N"
-        share = 1.0 if o.interaction_filter_s == 0.0 else min(1.0, 1e-3 / o.interaction_filter_s)
-        # the foot plate's moment beyond the commanded one (the plate's rotational
-        # impedance on a foot whose orientation lags its target), in the right-leg frame
-        plate = self._moment_flip * wrench[3:]
-        self._interaction_moment = self._interaction_moment + share * (
-            plate - self._last.moment_N_m - self._interaction_moment
-        )
         if ts > t + 1e-9:
             return f"measurement timestamp {ts:.6f} s is ahead of the controller clock {t:.6f} s"
         if t - ts > o.stale_timeout_s:

@@ -56,11 +56,6 @@ class OnlineSettings(Record):
     """Stiffness of the foot plate's orientation hold then (N·m/rad)."""
     velocity_filter_s: Finite = Field(0.03, ge=0.0, le=1.0)
     """Time constant of the first-order filter on the differenced joint velocity (s)."""
-    interaction_filter_s: Finite = Field(0.01, ge=0.0, le=1.0)
-    """Time constant of the first-order filter (at 1 kHz) on the foot plate's interaction
-    moment, the measured moment minus the last commanded one (the plate's rotational impedance
-    on a foot whose orientation lags its target), which the measured state's knee certificate
-    includes (s)."""
     stale_timeout_s: Finite = Field(0.005, gt=0.0, le=1.0)
     """Age of the newest measurement beyond which it counts as stale (s)."""
     max_foot_speed_m_s: Finite = Field(5.0, gt=0.0, le=100.0)

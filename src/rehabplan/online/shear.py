@@ -651,7 +651,6 @@ def correct_force(
     max_force_N: float,
     warm: tuple[np.ndarray | None, ...],
     iterations: int = 4,
-    torques: tuple[np.ndarray, ...] | None = None,
 ) -> ForceCorrection:
     """The force near ``base_force`` that keeps the predicted shear of every state within
     ``limit_N``, aiming at ``target_N``, by minimum-norm Newton steps on the worst state.
@@ -689,15 +688,9 @@ def correct_force(
         Warm-start multipliers per state (or None).
     iterations : int
         Correction steps at most.
-    torques : tuple, optional
-        (7,) generalised torque (N·m) each state receives besides the force, e.g. the foot
-        plate's moment mapped through the joint axes (:meth:`KneeShearModel.with_torque`);
-        none by default.
     """
     force = np.array(base_force, dtype=float)
     prepared = _all_present(tuple(knee.prepare(q, qd, qdd) for q, qd, qdd in states))
-    if prepared is not None and torques is not None:
-        prepared = tuple(knee.with_torque(p, t) for p, t in zip(prepared, torques))
     if prepared is None:
         return ForceCorrection(
             force,
