@@ -1026,7 +1026,7 @@ def sweeps(request) -> dict[str, dict[str, list]]:
     reason="issue 18 is open: over seeds 0-9 some perturbations still end in a safe stop (a "
     "sudden flexion whose measured state no force certifies within 25 N, a voluntary push "
     "resisted to the robot's 200 N force limit on the demo program) and the simulated shear "
-    "reaches 27-28 N outside the window on some seeds; run with --runxfail (about 25 min of "
+    "reaches 27-29.5 N outside the window on some seeds; run with --runxfail (about 25 min of "
     "CPU for both programs); benchmarks/bench_online_sweep.py reports it per program",
 )
 @pytest.mark.parametrize("which", ["quick", "demo"])
