@@ -1,14 +1,20 @@
-"""Benchmark: complete designs for the standard adult, the paper's GA against CMA-ES (issues 6, 13).
+"""Benchmark: complete designs, five seeds per patient, CMA-ES (the default) and the paper's GA
+(issues 6, 13).
 
-For each optimiser and each seed: the program's E, whether it is feasible, E before the
+For each patient, optimiser and seed: the program's E, whether it is feasible, E before the
 polish (CMA-ES), the largest relative gap between a finalist's E on the search grid and on the
-program's grid, and the evaluations and wall time until the search's best was first reached,
-plus the total wall time (paper settings: population 100, the paper's stopping rule,
-200-generation cap; CMA-ES with 100 initial samples per run, IPOP restarts, a 2000-evaluation
-budget and the compass polish).  Writes ``benchmarks/results/design.md``.  ``--quick`` runs 2
-seeds with a 30-generation cap; ``--ga-cap N`` caps the GA at N generations (the paper's
-stopping rule still applies); ``--budget N`` gives CMA-ES N evaluations and caps the GA at
-N / 100 generations; ``--seeds K`` runs seeds 0..K-1.
+program's grid, the evaluations and wall time until the search's best was first reached, the
+total wall and CPU time, and why the search stopped.  Per patient and optimiser: the spread of
+the seeds (worst seed below the best E any run found for that patient) and the median times.
+
+Patients: the standard adult (175 cm, 70 kg, male), a small woman (155 cm, 50 kg) and a tall
+man (195 cm, 95 kg).  Settings are the defaults (the paper's, CMA-ES as in ``[cmaes]``).
+Writes ``benchmarks/results/design.md``.
+
+Options: ``--optimizers cmaes,ga`` (default ``cmaes``), ``--patients standard,small,tall``,
+``--seeds K`` (seeds 0..K-1, default 5), ``--budget N`` (CMA-ES evaluations; the GA is then
+capped at N / 100 generations), ``--ga-cap N`` (GA generation cap), ``--workers W`` (designs
+run in W processes at once, default 1; wall times then include the contention).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -31,6 +38,11 @@ from rehabplan.errors import InfeasibleError  # noqa: E402
 from rehabplan.settings import CMAESSettings, GASettings, Settings  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "design.md"
+PATIENTS = {
+    "standard": rp.Patient(1.75, 70.0, "male"),
+    "small": rp.Patient(1.55, 50.0, "female"),
+    "tall": rp.Patient(1.95, 95.0, "male"),
+}
 
 
 def reached(history, best: float) -> tuple[int, float]:
@@ -43,29 +55,32 @@ def reached(history, best: float) -> tuple[int, float]:
     return history[-1].evaluations, history[-1].elapsed_s
 
 
-def run(optimizer: str, seed: int, settings: Settings) -> dict:
-    start = time.perf_counter()
+def run(job: tuple[str, str, int, Settings]) -> dict:
+    """One design: (patient name, optimiser, seed, settings) -> its row."""
+    name, optimizer, seed, settings = job
+    start, cpu = time.perf_counter(), time.process_time()
+    row: dict = {"patient": name, "optimizer": optimizer, "seed": seed}
     try:
-        program = design(rp.Patient(1.75, 70.0), settings, optimizer=optimizer, seed=seed)
+        program = design(PATIENTS[name], settings, optimizer=optimizer, seed=seed)
     except InfeasibleError as exc:
-        return {
-            "optimizer": optimizer,
-            "seed": seed,
-            "E": float("nan"),
-            "E_unpolished": float("nan"),
-            "grid_gap": float("nan"),
-            "E_search": float("nan"),
+        nan = float("nan")
+        return row | {
+            "E": nan,
+            "E_unpolished": nan,
+            "grid_gap": nan,
             "feasible": False,
-            "evals": 0,
+            "evaluations": 0,
+            "evals_to_best": 0,
             "t_best": 0.0,
             "wall": time.perf_counter() - start,
-            "eta": float("nan"),
-            "shear": float("nan"),
+            "cpu": time.process_time() - cpu,
+            "eta": nan,
+            "shear": nan,
+            "converged": None,
             "note": str(exc)[:60],
         }
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     best = program.designed.indices.E
-    # the history holds the search grid's E: find when the search's own best was first reached
     evals, t_best = reached(program.search.history, program.search.fitness)
     comparison = program.comparison()["designed"]
     evidence = program.evidence
@@ -74,78 +89,110 @@ def run(optimizer: str, seed: int, settings: Settings) -> dict:
         for f in evidence["finalists"]
         if f["E_dense"] is not None and f["feasible_dense"]
     ]
-    return {
+    return row | {
+        "E": best,
         "E_unpolished": evidence.get("polish", {}).get("E_unpolished", best),
         "grid_gap": max(gaps, default=float("nan")),
-        "optimizer": optimizer,
-        "seed": seed,
-        "E": best,
-        "E_search": program.search.fitness,
         "feasible": program.designed.feasible,
-        "evals": evals,
+        "evaluations": program.search.evaluations
+        + evidence.get("polish", {}).get("evaluations", 0),
+        "evals_to_best": evals,
         "t_best": t_best,
         "wall": wall,
+        "cpu": cpu,
         "eta": comparison["eta"],
         "shear": comparison["peak_knee_shear_N"],
+        "converged": evidence.get("convergence", {}).get("converged"),
         "note": program.search.termination_reason,
     }
 
 
-def main(
-    quick: bool = False, ga_cap: int | None = None, budget: int | None = None, seeds: int = 5
-) -> str:
-    seeds = range(2) if quick else range(seeds)
-    cap = 30 if quick else None
+def configs(budget: int | None, ga_cap: int | None) -> dict[str, Settings]:
+    """The settings of each optimiser."""
     base = Settings()
-    ga_cap = cap or ga_cap or (budget // 100 if budget else None)
-    cmaes = {"max_generations": cap} if cap else {}
-    if budget:
-        cmaes["max_evaluations"] = budget
-    configs = {
-        "ga": base
-        if ga_cap is None
-        else base.model_copy(update={"ga": GASettings(max_generations=ga_cap)}),
-        "cmaes": base.model_copy(update={"cmaes": CMAESSettings(**cmaes)}),
+    ga_cap = ga_cap or (budget // 100 if budget else None)
+    cmaes = base.cmaes if budget is None else CMAESSettings(max_evaluations=budget)
+    ga = base.ga if ga_cap is None else GASettings(max_generations=ga_cap)
+    return {
+        "cmaes": base.model_copy(update={"cmaes": cmaes}),
+        "ga": base.model_copy(update={"ga": ga}),
     }
-    rows = [run(opt, seed, configs[opt]) for opt in ("ga", "cmaes") for seed in seeds]
+
+
+def table(rows: list[dict], header: str) -> str:
+    """The results as Markdown."""
     lines = [
-        "# Design benchmark: the paper's GA vs CMA-ES",
+        "# Design benchmark: CMA-ES (the default) and the paper's GA, five seeds per patient",
         "",
-        "Standard adult (175 cm, 70 kg, male), paper settings (Table I, GA of section V.A), "
-        f"{base.exercise.samples_per_cycle} samples per cycle, single thread"
-        + (", quick run (30-generation cap)" if quick else "")
-        + (f", GA capped at {ga_cap} generations" if ga_cap and not quick else "")
-        + (f", CMA-ES budget {budget} evaluations" if budget else "")
-        + ". Timings are on a machine shared with other jobs.",
+        header,
         "",
-        "E is the program's (on the dense grid, after the polish for CMA-ES); before polish is the best "
-        "finalist's; grid gap is the largest |E_search − E_dense| / |E_dense| over the densely feasible finalists; "
-        "E told to the search is the search's own best (finalists are scored on the dense grid), and the evaluations "
-        "and time to best are when the search first reached it.",
+        "E is the program's (on the dense grid, after the polish for CMA-ES); before polish is the "
+        "best finalist's; grid gap is the largest |E_search − E_dense| / |E_dense| over the densely "
+        "feasible finalists; evaluations include the polish's; evaluations and time to best are when "
+        "the search first reached its own best; converged is the stopping rule's verdict (the polish "
+        "and the last restart each raised E by less than 0.1 %).",
         "",
-        "| optimiser | seed | E (N·s) | before polish | grid gap | E told to the search | feasible | evaluations to best | time to best (s) | total wall (s) | η designed | peak shear (N) | stop |",
-        "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---|",
+        "| patient | optimiser | seed | E (N·s) | before polish | grid gap | feasible | evaluations "
+        "| evaluations to best | time to best (s) | wall (s) | CPU (s) | η designed | peak shear (N) "
+        "| converged | stop |",
+        "|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['optimizer']} | {r['seed']} | {r['E']:.1f} | {r['E_unpolished']:.1f} | {r['grid_gap']:.2%} | {r['E_search']:.1f} | {r['feasible']} | {r['evals']} | {r['t_best']:.1f} | {r['wall']:.1f} | "
-            f"{r['eta']:.3f} | {r['shear']:.2f} | {r['note']} |"
+            f"| {r['patient']} | {r['optimizer']} | {r['seed']} | {r['E']:.1f} | "
+            f"{r['E_unpolished']:.1f} | {r['grid_gap']:.2%} | {r['feasible']} | {r['evaluations']} | "
+            f"{r['evals_to_best']} | {r['t_best']:.1f} | {r['wall']:.1f} | {r['cpu']:.1f} | "
+            f"{r['eta']:.3f} | {r['shear']:.2f} | {r['converged']} | {r['note']} |"
         )
-    overall = np.nanmax([r["E"] for r in rows])
-    for opt in ("ga", "cmaes"):
-        mine = [r for r in rows if r["optimizer"] == opt]
-        e = np.array([r["E"] for r in mine])
-        lines.append("")
-        lines.append(
-            f"**{opt}**: best E mean {np.nanmean(e):.1f} (min {np.nanmin(e):.1f}, max {np.nanmax(e):.1f}); "
-            f"feasible {sum(r['feasible'] for r in mine)}/{len(mine)}; mean wall {np.mean([r['wall'] for r in mine]):.1f} s; "
-            f"worst seed {1 - np.nanmin(e) / overall:.1%} below the best E any run found ({overall:.1f})."
-        )
+    lines.append("")
+    for patient in dict.fromkeys(r["patient"] for r in rows):
+        mine = [r for r in rows if r["patient"] == patient]
+        overall = np.nanmax([r["E"] for r in mine])
+        for opt in dict.fromkeys(r["optimizer"] for r in mine):
+            runs = [r for r in mine if r["optimizer"] == opt]
+            e = np.array([r["E"] for r in runs])
+            lines.append(
+                f"- **{patient}, {opt}**: E min {np.nanmin(e):.1f}, median {np.nanmedian(e):.1f}, "
+                f"max {np.nanmax(e):.1f}; feasible {sum(r['feasible'] for r in runs)}/{len(runs)}; "
+                f"worst seed {1 - np.nanmin(e) / overall:.1%} below the best E any run found for "
+                f"this patient ({overall:.1f}); median wall {np.median([r['wall'] for r in runs]):.1f} s, "
+                f"median CPU {np.median([r['cpu'] for r in runs]):.1f} s."
+            )
     lines += [
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, rehabplan {rp.__version__}.",
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"rehabplan {rp.__version__}.",
     ]
-    text = "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n"
+
+
+def main(
+    optimizers: list[str],
+    patients: list[str],
+    seeds: int = 5,
+    budget: int | None = None,
+    ga_cap: int | None = None,
+    workers: int = 1,
+) -> str:
+    settings = configs(budget, ga_cap)
+    jobs = [
+        (patient, opt, seed, settings[opt])
+        for patient in patients
+        for opt in optimizers
+        for seed in range(seeds)
+    ]
+    with ProcessPoolExecutor(workers) as pool:
+        rows = list(pool.map(run, jobs))
+    header = (
+        f"Default settings (the paper's), {Settings().exercise.samples_per_cycle} samples per cycle, "
+        "single thread per design"
+        + (f", {workers} designs at a time" if workers > 1 else "")
+        + (f", CMA-ES budget {budget} evaluations" if budget else "")
+        + (f", GA capped at {ga_cap or budget // 100} generations" if ga_cap or budget else "")
+        + ". The machine (2 cores) was shared with other jobs: wall times are inflated by the load, "
+        "CPU times much less so."
+    )
+    text = table(rows, header)
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(text)
     return text
@@ -153,14 +200,20 @@ def main(
 
 if __name__ == "__main__":
 
-    def _option(name: str) -> int | None:
-        return int(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else None
+    def _option(name: str) -> str | None:
+        return sys.argv[sys.argv.index(name) + 1] if name in sys.argv else None
+
+    def _int(name: str) -> int | None:
+        value = _option(name)
+        return None if value is None else int(value)
 
     print(
         main(
-            quick="--quick" in sys.argv,
-            ga_cap=_option("--ga-cap"),
-            budget=_option("--budget"),
-            seeds=_option("--seeds") or 5,
+            optimizers=(_option("--optimizers") or "cmaes").split(","),
+            patients=(_option("--patients") or ",".join(PATIENTS)).split(","),
+            seeds=_int("--seeds") or 5,
+            budget=_int("--budget"),
+            ga_cap=_int("--ga-cap"),
+            workers=_int("--workers") or 1,
         )
     )

@@ -258,6 +258,8 @@ def test_two_jobs_run_at_once_and_give_the_command_lines_program(
         out = tmp_path / f"seed{design['seed']}"
         cli = run_cli(
             "design",
+            "--optimizer",
+            "ga",
             "--height-m",
             "1.75",
             "--mass-kg",

@@ -336,6 +336,8 @@ def test_cohort_programs_equal_designing_each_patient_alone(
         alone = tmp_path / member_id
         argv = [
             "design",
+            "--optimizer",
+            "ga",
             "--height-m",
             str(p.height_m),
             "--mass-kg",

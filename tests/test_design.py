@@ -34,7 +34,7 @@ SEEDS = (0, 1, 2)
 
 @pytest.fixture(scope="module", params=SEEDS)
 def program(request: pytest.FixtureRequest):
-    return design(rp.Patient(1.75, 70.0), settings_from_dict(QUICK), seed=request.param)
+    return design(rp.Patient(1.75, 70.0), settings_from_dict(QUICK), optimizer="ga", seed=request.param)
 
 
 def test_designed_plan_meets_every_limit_at_every_sample(program) -> None:
@@ -51,7 +51,7 @@ def test_designed_plan_meets_every_limit_at_every_sample(program) -> None:
 
 
 def test_same_seed_same_program_byte_for_byte(program, tmp_path: Path) -> None:
-    again = design(rp.Patient(1.75, 70.0), settings_from_dict(QUICK), seed=program.seed)
+    again = design(rp.Patient(1.75, 70.0), settings_from_dict(QUICK), optimizer="ga", seed=program.seed)
     first = json.dumps(program.to_dict(), sort_keys=True)
     assert json.dumps(again.to_dict(), sort_keys=True) == first
     np.testing.assert_array_equal(again.designed.f_ext, program.designed.f_ext)
@@ -66,6 +66,8 @@ def test_cli_design_writes_the_documented_files(tmp_path: Path, seed: int) -> No
         main(
             [
                 "design",
+                "--optimizer",
+                "ga",
                 "--settings",
                 str(settings),
                 "--seed",
@@ -130,7 +132,7 @@ def test_cli_infeasible_exits_3_and_writes_nothing(
         + "[limits]\nknee_shear_N = 0.6\n[robot]\nshear_margin_N = 0.5\nmax_force_N = 5.0\n"
     )
     out = tmp_path / "design"
-    assert main(["design", "--settings", str(settings), "--seed", "0", "--out", str(out)]) == 3
+    assert main(["design", "--optimizer", "ga", "--settings", str(settings), "--out", str(out)]) == 3
     assert "no plan satisfies every constraint" in capsys.readouterr().err
     assert not out.exists()
 
@@ -139,7 +141,7 @@ def test_cli_infeasible_exits_3_and_writes_nothing(
 def test_paper_settings_design_for_the_standard_adult(tmp_path: Path) -> None:
     # The paper's GA (population 100, its stopping rule) on the 175 cm / 70 kg adult; seed 1
     # (the demo's) stops by the paper's rule at generation 13 (other seeds climb for longer).
-    program = design(rp.Patient(1.75, 70.0), seed=1)
+    program = design(rp.Patient(1.75, 70.0), optimizer="ga", seed=1)
     comparison = program.comparison()
     designed, conventional = comparison["designed"], comparison["conventional"]
     assert program.designed.feasible

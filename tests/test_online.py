@@ -73,7 +73,7 @@ interpolation's error grows with the distance from the program's states and with
 
 @pytest.fixture(scope="module")
 def program():
-    return design(PATIENT, settings_from_dict(QUICK), seed=SEED)
+    return design(PATIENT, settings_from_dict(QUICK), optimizer="ga", seed=SEED)
 
 
 @pytest.fixture(scope="module")

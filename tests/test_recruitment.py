@@ -224,7 +224,7 @@ def test_quadriceps_preset_designs_train_the_vasti(seed: int, tmp_path: Path) ->
     from rehabplan.program_io import load_design
 
     s = load_preset("quadriceps", {"ga": {"population_size": 24, "max_generations": 3}})
-    program = design(rp.Patient(1.75, 70.0), s, seed=seed)
+    program = design(rp.Patient(1.75, 70.0), s, optimizer="ga", seed=seed)
     ev, names = program.designed, program.model.muscle_names
     vasti = ev.muscle_forces[:, [names.index(n) for n in VASTI]].sum(axis=1)
     assert vasti.max() >= 150.0

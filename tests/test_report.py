@@ -102,7 +102,7 @@ def _stand_in(conventional: Evaluation, model: rp.LegModel, settings: Settings) 
 def program(standard_model: rp.LegModel, conventional: Evaluation, settings: Settings) -> Program:
     """A real design if the tiny search finds a feasible plan, else the stand-in."""
     try:
-        return design(PATIENT, settings, seed=0)
+        return design(PATIENT, settings, optimizer="ga", seed=0)
     except RehabPlanError:
         return _stand_in(conventional, standard_model, settings)
 

@@ -369,9 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settings", type=Path, help="settings TOML file (defaults: the paper's)")
     p.add_argument(
         "--optimizer",
-        choices=["ga", "cmaes"],
-        default="ga",
-        help="search algorithm (default: the paper's GA)",
+        choices=["cmaes", "ga"],
+        default="cmaes",
+        help="search algorithm (default: CMA-ES with restarts and a polish; ga: the paper's GA)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -598,7 +598,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         side="right",
         settings=args.settings,
         preset=args.preset,
-        optimizer="ga",
+        optimizer="cmaes",
         seed=args.seed,
         out=args.out,
         no_figures=True,

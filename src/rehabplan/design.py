@@ -100,6 +100,12 @@ class Optimizer(str, Enum):
     CMAES = "cmaes"
 
 
+DEFAULT_OPTIMIZER = Optimizer.CMAES
+"""The optimiser of :func:`design`, the CLI's ``design`` and the demo: CMA-ES with restarts and
+the polish reaches a higher E than the paper's GA from every seed (``benchmarks/results/design.md``);
+the GA stays selectable (``optimizer="ga"``)."""
+
+
 @dataclass(frozen=True)
 class DesignProblem:
     """The search problem of one design: maximise E subject to every constraint.
@@ -198,6 +204,8 @@ def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Ter
         population_size=cm.population_size,
         restarts=cm.restarts,
         initial_samples=cm.initial_samples,
+        run_tolerance=cm.run_tolerance,
+        restart_gain=cm.restart_gain or None,
     )
     return algorithm, any_of(MaxEvaluations(cm.max_evaluations), MaxGenerations(cm.max_generations))
 
@@ -363,7 +371,7 @@ def design(
     patient: Patient,
     settings: Settings | None = None,
     *,
-    optimizer: Optimizer | str = Optimizer.GA,
+    optimizer: Optimizer | str = DEFAULT_OPTIMIZER,
     seed: int = 0,
     callback: Callable[[GenerationRecord], None] | None = None,
 ) -> Program:
@@ -375,8 +383,8 @@ def design(
         Who the program is for.
     settings : Settings, optional
         Defaults are the paper's.
-    optimizer : {"ga", "cmaes"}
-        The paper's genetic algorithm, or CMA-ES.
+    optimizer : {"cmaes", "ga"}
+        CMA-ES (the default, :data:`DEFAULT_OPTIMIZER`) or the paper's genetic algorithm.
     seed : int
         One seed for the whole run (same seed, same program).
     callback : callable, optional

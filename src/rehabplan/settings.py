@@ -262,6 +262,11 @@ class CMAESSettings(Record):
     """IPOP restarts after a run converges (each from a fresh random start, population x2)."""
     max_evaluations: int = Field(2000, ge=1, le=10_000_000)
     """Evaluation budget of the whole search, restarts included (the GA's typical budget)."""
+    run_tolerance: Finite = Field(1e-3, gt=0.0, lt=1.0)
+    """A run ends (and a restart begins) once its steps are below this share of each range."""
+    restart_gain: Finite = Field(1e-3, ge=0.0, le=1.0)
+    """The search stops (converged) after a restart that improved the best E by less than this
+    share; 0 runs every restart the budget allows."""
     polish: bool = True
     """Polish the best plan by compass search on the program's grid after the search."""
     polish_step: Finite = Field(0.02, gt=0.0, le=1.0)

@@ -17,6 +17,12 @@ and of each restart are drawn uniformly in the box from the same generator (or, 
 ``initial_samples``, are the best of that many such draws, evaluated as one generation). Restarts (off by
 default) are IPOP-style: when ``cma`` reports convergence, a new run starts from a fresh
 random point with the population multiplied by ``population_growth``.
+
+Stopping: ``run_tolerance`` ends a run once every coordinate's step is below that share of its
+range (``cma``'s ``tolx``; its own default, 1e-11, lets a run crawl on long after E stopped
+changing), and ``restart_gain`` ends the whole search at the first restart whose best feasible
+E improved the best of all earlier runs by less than that share: the convergence rule of the
+design (one further restart did not improve E).
 """
 
 from __future__ import annotations
@@ -71,6 +77,13 @@ class CMAES:
         from the best of them under Deb's rules (0, the default, starts from one uniform
         random point). On a problem whose feasible region is small, this starts CMA-ES
         inside it rather than wherever a single random point falls.
+    run_tolerance : float or None
+        A run ends once its steps are below this share of each range, in (0, 1); ``None``
+        keeps ``cma``'s default (1e-11).
+    restart_gain : float or None
+        Stop at the end of the first restart whose best feasible E is less than
+        ``restart_gain * |best|`` above the best of the earlier runs, >= 0; ``None`` runs every
+        restart.
     """
 
     sigma0: float = 0.3
@@ -78,6 +91,8 @@ class CMAES:
     restarts: int = 0
     population_growth: float = 2.0
     initial_samples: int = 0
+    run_tolerance: float | None = None
+    restart_gain: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.sigma0, bool) or not isinstance(self.sigma0, (int, float)):
@@ -100,6 +115,12 @@ class CMAES:
         samples = self.initial_samples
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0:
             raise ConfigError(f"initial_samples must be an integer >= 0, got {samples!r}")
+        tol = self.run_tolerance
+        if tol is not None and not (isinstance(tol, (int, float)) and 0.0 < tol < 1.0):
+            raise ConfigError(f"run_tolerance must be None or in (0, 1), got {tol!r}")
+        gain = self.restart_gain
+        if gain is not None and not (isinstance(gain, (int, float)) and gain >= 0.0):
+            raise ConfigError(f"restart_gain must be None or >= 0, got {gain!r}")
 
     def start(self, space: ParameterSpace, rng: np.random.Generator) -> CMAESRun:
         """Begin a run on ``space`` drawing all randomness from ``rng``."""
@@ -122,6 +143,8 @@ class CMAESRun:
         self._es: cma.CMAEvolutionStrategy | None = None
         self._sample: FloatArray = np.empty((0, space.dimension))
         self._asked: list[FloatArray] = []
+        self._run_best: list[float | None] = []
+        """Best feasible E of each run so far (``None`` while a run has found none)."""
         self._begin_run()
 
     @property
@@ -134,6 +157,7 @@ class CMAESRun:
 
     def _begin_run(self) -> None:
         """Start a run: from a uniform sample's best when there is one, else at once."""
+        self._run_best.append(None)
         if self._settings.initial_samples:
             self._es = None
             self._sample = self._rng.random((self._settings.initial_samples, self._space.dimension))
@@ -149,6 +173,8 @@ class CMAESRun:
             "verb_disp": 0,
             "verb_log": 0,
         }
+        if self._settings.run_tolerance is not None:
+            options["tolx"] = self._settings.run_tolerance
         if self._population_size is not None:
             options["popsize"] = self._population_size
         return cma.CMAEvolutionStrategy(x0, self._settings.sigma0, options)
@@ -161,8 +187,32 @@ class CMAESRun:
             u = np.array(self._asked)
         return self._space.lower * (1.0 - u) + self._space.upper * u
 
+    def _record(self, evaluated: Evaluated) -> None:
+        feasible = evaluated.fitness[evaluated.feasible]
+        if feasible.size:
+            best, top = self._run_best[-1], float(feasible.max())
+            self._run_best[-1] = top if best is None else max(best, top)
+
+    def _restart_did_not_help(self) -> str | None:
+        """Why the search stops after the run just ended, if that run was a restart that
+        improved the best E by less than ``restart_gain`` (relative), else ``None``."""
+        gain = self._settings.restart_gain
+        earlier = [b for b in self._run_best[:-1] if b is not None]
+        last = self._run_best[-1]
+        if gain is None or not earlier or last is None:
+            return None
+        before = max(earlier)
+        improvement = (last - before) / abs(before) if before else last - before
+        if improvement >= gain:
+            return None
+        return (
+            f"restart {len(self._run_best) - 1} improved the best E by {max(improvement, 0.0):.3%}"
+            f" (< {gain:.3%}): converged"
+        )
+
     def tell(self, evaluated: Evaluated) -> None:
         """Update the strategy with the evaluation of the generation last asked for."""
+        self._record(evaluated)
         if self._es is None:
             best = int(deb_order(evaluated.fitness, evaluated.violation)[0])
             self._es = self._new_strategy(self._sample[best])
@@ -172,11 +222,12 @@ class CMAESRun:
         stopped = self._es.stop()
         if not stopped:
             return
-        if self._restarts_done < self._settings.restarts:
+        self.stop_reason = self._restart_did_not_help()
+        if self.stop_reason is None and self._restarts_done < self._settings.restarts:
             self._restarts_done += 1
             self._population_size = round(self._es.popsize * self._settings.population_growth)
             self._begin_run()
-        else:
+        elif self.stop_reason is None:
             conditions = ", ".join(sorted(stopped))
             self.stop_reason = (
                 f"CMA-ES converged ({conditions}) after {self._restarts_done} restart(s)"
