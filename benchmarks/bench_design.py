@@ -177,12 +177,30 @@ def main(
     settings = configs(budget, ga_cap)
     jobs = [
         (patient, opt, seed, settings[opt])
+        for seed in range(seeds)
         for patient in patients
         for opt in optimizers
-        for seed in range(seeds)
     ]
+    order = {job[:3]: i for i, job in enumerate(jobs)}
+    rows: list[dict] = []
     with ProcessPoolExecutor(workers) as pool:
-        rows = list(pool.map(run, jobs))
+        for row in pool.map(run, jobs):
+            rows.append(row)
+            rows.sort(
+                key=lambda r: (
+                    r["patient"],
+                    r["optimizer"],
+                    order[r["patient"], r["optimizer"], r["seed"]],
+                )
+            )
+            write(rows, workers, budget, ga_cap, done=len(rows), total=len(jobs))
+    return RESULTS.read_text()
+
+
+def write(
+    rows: list[dict], workers: int, budget: int | None, ga_cap: int | None, done: int, total: int
+) -> None:
+    """Write the table of the designs finished so far (rewritten after each design)."""
     header = (
         f"Default settings (the paper's), {Settings().exercise.samples_per_cycle} samples per cycle, "
         "single thread per design"
@@ -191,11 +209,10 @@ def main(
         + (f", GA capped at {ga_cap or budget // 100} generations" if ga_cap or budget else "")
         + ". The machine (2 cores) was shared with other jobs: wall times are inflated by the load, "
         "CPU times much less so."
+        + ("" if done == total else f" Partial: {done} of {total} designs finished.")
     )
-    text = table(rows, header)
     RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(text)
-    return text
+    RESULTS.write_text(table(rows, header))
 
 
 if __name__ == "__main__":

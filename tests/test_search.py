@@ -292,6 +292,31 @@ def test_cmaes_restarts_with_a_larger_population() -> None:
     np.testing.assert_array_equal(sizes, np.where(restarts == 0, 9, 18))
 
 
+def test_cmaes_stops_after_a_restart_that_does_not_improve_e() -> None:
+    # on a unimodal quadratic every run reaches the same maximum, so the first restart
+    # cannot raise E by 0.1 % and the search stops there, long before its restarts run out
+    problem = quadratic6()
+    algorithm = CMAES(restarts=5, restart_gain=1e-3)
+    result = search(problem, algorithm, seed=2, termination=MaxGenerations(5000))
+    assert "restart 1 improved the best E by" in result.termination_reason
+    assert result.termination_reason.endswith("converged")
+    assert max(r.restart for r in result.history) == 1
+    assert result.fitness == pytest.approx(problem.offset, abs=1e-9)
+
+
+def test_cmaes_run_tolerance_ends_a_run_at_that_step() -> None:
+    problem = quadratic6()
+    tight = search(problem, CMAES(), seed=2, termination=MaxGenerations(2000))
+    loose = search(problem, CMAES(run_tolerance=1e-3), seed=2, termination=MaxGenerations(2000))
+    assert "tolx" in loose.termination_reason
+    assert len(loose.history) < len(tight.history)
+    span = problem.upper - problem.lower
+    assert np.all(np.abs(loose.x - problem.c) < 1e-2 * span)
+    for bad in ({"run_tolerance": 0.0}, {"run_tolerance": 1.0}, {"restart_gain": -1e-3}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            CMAES(**bad)
+
+
 def test_ga_records_no_restart() -> None:
     result = search(quadratic6(), GeneticAlgorithm(), seed=1, termination=MaxGenerations(3))
     assert [r.restart for r in result.history] == [0, 0, 0]

@@ -7,7 +7,8 @@ and returns a :class:`~rehabplan.program.Program`.  A search that ends without a
 raises :class:`~rehabplan.errors.InfeasibleError` naming the constraints that fail.
 
 **Decision (finalists):** the search samples a cycle coarsely
-(``exercise.search_samples_per_cycle``), where a plan can look feasible although its force
+(``exercise.search_samples_per_cycle``, chosen from an error estimate by
+:mod:`rehabplan.search_grid` by default), where a plan can look feasible although its force
 design fails between two samples.  Every plan feasible there whose E would put it among the
 :data:`FINALISTS` best is evaluated again, with its force redesigned, on the program's grid
 (``exercise.samples_per_cycle``), and the optimiser is told that E and violation
@@ -46,6 +47,7 @@ from rehabplan.search import (
 )
 from rehabplan.search.polish import CompassPolish, polish
 from rehabplan.search.termination import PaperStall
+from rehabplan.search_grid import choose_search_grid
 from rehabplan.settings import Settings
 
 FINALISTS = 8
@@ -165,13 +167,16 @@ class DesignProblem:
         return Evaluated(fitness=fitness, violation=violation)
 
 
-def design_problem(model: LegModel, settings: Settings) -> DesignProblem:
-    """The search problem for this model and these settings: sampled at the search grid, its
+def design_problem(
+    model: LegModel, settings: Settings, search_samples: int | None = None
+) -> DesignProblem:
+    """The search problem for this model and these settings: sampled at the search grid
+    (``search_samples``, default :func:`~rehabplan.search_grid.choose_search_grid`'s), its
     finalists checked on the program's grid, both stopping the static optimisation of a frame
     at the proof that it is infeasible (the program is re-evaluated exactly)."""
-    exercise = settings.exercise.model_copy(
-        update={"samples_per_cycle": settings.exercise.search_samples_per_cycle}
-    )
+    if search_samples is None:
+        search_samples = choose_search_grid(model, settings).samples
+    exercise = settings.exercise.model_copy(update={"samples_per_cycle": search_samples})
     coarse = settings.model_copy(update={"exercise": exercise})
     return DesignProblem(
         model,
@@ -409,13 +414,15 @@ def design(
             f"optimizer: expected one of {[o.value for o in Optimizer]}, got {optimizer!r}"
         ) from None
     model = build_model(patient)
-    problem = design_problem(model, settings)
+    grid = choose_search_grid(model, settings)
+    problem = design_problem(model, settings, grid.samples)
     algorithm, termination = _algorithm(optimizer, settings)
     result: SearchResult = search(
         problem, algorithm, seed=seed, termination=termination, callback=callback
     )
     evaluation, finalists = _densely_feasible(problem, result, model, settings)
     evidence = search_evidence(result, finalists)
+    evidence["search_grid"] = grid.to_dict()
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
         evaluation, evidence["polish"] = _polished(evaluation, problem.space, model, settings)
         evidence["convergence"] = convergence(evidence)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_core import ErrorDetails
@@ -58,9 +58,14 @@ class ExerciseSettings(Record):
     """Start angle of each exercised DOF and held angle of every other DOF (deg, default 0)."""
     samples_per_cycle: int = Field(200, ge=32, le=4096)
     """Time samples per cycle for the dynamics and indices of the chosen program."""
-    search_samples_per_cycle: int = Field(60, ge=16, le=4096)
+    search_samples_per_cycle: Annotated[int, Field(ge=16, le=4096)] | Literal["auto"] = "auto"
     """Time samples per cycle while searching; the chosen plan is then re-evaluated (and its
-    force redesigned) at ``samples_per_cycle``, and only a plan feasible there is accepted."""
+    force redesigned) at ``samples_per_cycle``, and only a plan feasible there is accepted.
+    ``"auto"`` chooses the coarsest grid that judges probe plans as the program's grid does
+    (:mod:`rehabplan.search_grid`)."""
+    search_grid_tolerance: Finite = Field(0.01, gt=0.0, lt=1.0)
+    """With ``search_samples_per_cycle = "auto"``: largest relative E error of a probe plan on
+    the search grid against the program's grid."""
     session_s: Finite = Field(60.0, gt=0.0, le=3600.0)
     """Fixed session length (s) over which the indices are accumulated."""
     target_muscles: tuple[str, ...] = Field(QUADRICEPS, min_length=1)
