@@ -27,6 +27,7 @@ import rehabplan as rp  # noqa: E402
 import rehabplan.force_design as force_design  # noqa: E402
 from rehabplan.evaluate import Context, Evaluation, evaluate_plans  # noqa: E402
 from rehabplan.plan import plan_space  # noqa: E402
+from rehabplan.search_grid import choose_search_grid  # noqa: E402
 from rehabplan.settings import Settings  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "evaluate.md"
@@ -70,12 +71,11 @@ def main() -> str:
     results = evaluate_plans(plans, model, settings, context=context)
     passed = sum(isinstance(r, Evaluation) for r in results)
     feasible = sum(r.feasible for r in results)
-    # the search's own grid (exercise.search_samples_per_cycle)
+    # the search's own grid (exercise.search_samples_per_cycle, chosen by its error estimate)
+    search_samples = choose_search_grid(model, settings).samples
     coarse = settings.model_copy(
         update={
-            "exercise": settings.exercise.model_copy(
-                update={"samples_per_cycle": settings.exercise.search_samples_per_cycle}
-            )
+            "exercise": settings.exercise.model_copy(update={"samples_per_cycle": search_samples})
         }
     )
     coarse_context = Context.build(model, coarse)
