@@ -34,7 +34,9 @@ SEEDS = (0, 1, 2)
 
 @pytest.fixture(scope="module", params=SEEDS)
 def program(request: pytest.FixtureRequest):
-    return design(rp.Patient(1.75, 70.0), settings_from_dict(QUICK), optimizer="ga", seed=request.param)
+    return design(
+        rp.Patient(1.75, 70.0), settings_from_dict(QUICK), optimizer="ga", seed=request.param
+    )
 
 
 def test_designed_plan_meets_every_limit_at_every_sample(program) -> None:
@@ -51,7 +53,9 @@ def test_designed_plan_meets_every_limit_at_every_sample(program) -> None:
 
 
 def test_same_seed_same_program_byte_for_byte(program, tmp_path: Path) -> None:
-    again = design(rp.Patient(1.75, 70.0), settings_from_dict(QUICK), optimizer="ga", seed=program.seed)
+    again = design(
+        rp.Patient(1.75, 70.0), settings_from_dict(QUICK), optimizer="ga", seed=program.seed
+    )
     first = json.dumps(program.to_dict(), sort_keys=True)
     assert json.dumps(again.to_dict(), sort_keys=True) == first
     np.testing.assert_array_equal(again.designed.f_ext, program.designed.f_ext)
@@ -132,7 +136,9 @@ def test_cli_infeasible_exits_3_and_writes_nothing(
         + "[limits]\nknee_shear_N = 0.6\n[robot]\nshear_margin_N = 0.5\nmax_force_N = 5.0\n"
     )
     out = tmp_path / "design"
-    assert main(["design", "--optimizer", "ga", "--settings", str(settings), "--out", str(out)]) == 3
+    assert (
+        main(["design", "--optimizer", "ga", "--settings", str(settings), "--out", str(out)]) == 3
+    )
     assert "no plan satisfies every constraint" in capsys.readouterr().err
     assert not out.exists()
 
@@ -214,3 +220,5 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert polish["evaluations"] <= 40 + 24  # the last batch of 2n = 24 may overshoot
     assert search["convergence"]["converged"] is False  # one run: no restart to confirm it
     assert all(f["feasible_dense"] for f in search["finalists"])
+    # a fixed search grid is recorded as chosen without probes
+    assert search["search_grid"] == {"samples": 32, "probes": 0, "tried": []}
