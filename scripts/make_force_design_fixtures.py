@@ -10,8 +10,7 @@ when a plan no longer has it.  Nothing here is picked by hand; every plan is the
 fixed order, that has its property:
 
 - ``paper``: the program :func:`rehabplan.design.design` returns for the standard adult
-  (1.75 m, 70 kg) with the paper's settings (the search grid fixed at 60 samples), its GA and
-  seed 1, and the frames of its
+  (1.75 m, 70 kg) with the paper's settings, its GA and seed 1, and the frames of its
   force design the exact fallback corrected (``exact_frames``: the first, the middle and the last
   of them) and the three frames whose force it changed most (``excess_frames``);
 - ``lateral``: with 64 samples per cycle, the first random plan (``numpy`` generator seeded
@@ -83,10 +82,7 @@ def _gentle(rng: np.random.Generator, lateral: bool) -> np.ndarray:
 
 def paper_fixture() -> dict[str, Any]:
     """The paper-settings program's plan and the frames its tests examine."""
-    # the search grid fixed at the 60 samples it had before it was chosen from an error
-    # estimate (issue 13), so that the plan stays the one these tests were written for
-    settings = settings_from_dict({"exercise": {"search_samples_per_cycle": 60}})
-    program = design(rp.Patient(1.75, 70.0), settings, optimizer="ga", seed=1)
+    program = design(rp.Patient(1.75, 70.0), Settings(), optimizer="ga", seed=1)
     plan, d = program.designed.plan, program.designed.design
     exact = np.flatnonzero(d.method == Method.EXACT)
     if exact.size < 3:

@@ -20,9 +20,9 @@ from rehabplan.config import Patient
 from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError, SafetyError
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_INFEASIBLE, EXIT_UNSAFE = 0, 1, 2, 3, 4
-DEMO_SEED = 1
-"""The demo's seed: with the paper's settings its search stops by the paper's rule at generation
-13 (benchmarks/results/design.md lists the other seeds, some of which climb for longer)."""
+DEMO_SEED = 0
+"""The demo's seed, a typical one: with the default optimiser (CMA-ES) its E for the standard
+adult is within 0.3 % of the median of seeds 0-3 (``benchmarks/results/design.md``)."""
 
 err = Console(stderr=True, highlight=False)
 
@@ -390,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed",
         type=int,
         default=DEMO_SEED,
-        help=f"random seed (default {DEMO_SEED}: the paper's stopping rule ends its search in about 40 s)",
+        help=f"random seed (default {DEMO_SEED}, a typical seed of the default optimiser)",
     )
     p.add_argument("--settings", type=Path, help="settings TOML file (defaults: the paper's)")
     _preset_argument(p)
