@@ -20,9 +20,9 @@ from rehabplan.config import Patient
 from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError, SafetyError
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_INFEASIBLE, EXIT_UNSAFE = 0, 1, 2, 3, 4
-DEMO_SEED = 0
+DEMO_SEED = 2
 """The demo's seed, a typical one: with the default optimiser (CMA-ES) its E for the standard
-adult is within 0.3 % of the median of seeds 0-3 (``benchmarks/results/design.md``)."""
+adult is the median of seeds 0-4 (``benchmarks/results/design.md``)."""
 
 err = Console(stderr=True, highlight=False)
 
