@@ -105,17 +105,18 @@ def choose_search_grid(model: LegModel, settings: Settings) -> GridChoice:
     X = space.lower + (space.upper - space.lower) * rng.random((PROBES, space.lower.size))
     dense = _physics(space.plans(X), model, settings)
     kept = [i for i, e in enumerate(dense) if e is not None and e.feasible]
+    reference = [e for e in dense if e is not None and e.feasible]
     if not kept:
         return GridChoice(dense_samples, 0, ())
-    reference = [dense[i] for i in kept]
     energies = np.array([e.indices.E for e in reference])
     scale = np.maximum(np.abs(energies), FLOOR_SHARE * np.abs(energies).max())
     shear = np.array([e.margins["knee_shear_N"] for e in reference])
     tolerance = settings.exercise.search_grid_tolerance
     tried: list[dict[str, float | None]] = []
     for samples in (n for n in LADDER if n < dense_samples):
-        coarse = _physics(space.plans(X[kept]), model, _on_grid(settings, samples))
-        if any(e is None or not e.feasible for e in coarse):  # judged otherwise: too coarse
+        judged = _physics(space.plans(X[kept]), model, _on_grid(settings, samples))
+        coarse = [e for e in judged if e is not None and e.feasible]
+        if len(coarse) < len(kept):  # a probe judged otherwise on this grid: too coarse
             tried.append({"samples": samples, "E_error": None, "shear_error_N": None})
             continue
         e_error = float(np.max(np.abs([e.indices.E for e in coarse] - energies) / scale))
