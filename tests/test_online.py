@@ -83,7 +83,7 @@ limit where the corrector would stop anyway; the size depends on the program's g
 
 @pytest.fixture(scope="module")
 def program():
-    return design(PATIENT, settings_from_dict(QUICK), seed=SEED)
+    return design(PATIENT, settings_from_dict(QUICK), optimizer="ga", seed=SEED)
 
 
 @pytest.fixture(scope="module")

@@ -20,9 +20,9 @@ from rehabplan.config import Patient
 from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError, SafetyError
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_INFEASIBLE, EXIT_UNSAFE = 0, 1, 2, 3, 4
-DEMO_SEED = 1
-"""The demo's seed: with the paper's settings its search stops by the paper's rule at generation
-13 (benchmarks/results/design.md lists the other seeds, some of which climb for longer)."""
+DEMO_SEED = 2
+"""The demo's seed, a typical one: with the default optimiser (CMA-ES) its E for the standard
+adult is the median of seeds 0-4 (``benchmarks/results/design.md``)."""
 
 err = Console(stderr=True, highlight=False)
 
@@ -376,9 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settings", type=Path, help="settings TOML file (defaults: the paper's)")
     p.add_argument(
         "--optimizer",
-        choices=["ga", "cmaes"],
-        default="ga",
-        help="search algorithm (default: the paper's GA)",
+        choices=["cmaes", "ga"],
+        default="cmaes",
+        help="search algorithm (default: CMA-ES with restarts and a polish; ga: the paper's GA)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -397,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed",
         type=int,
         default=DEMO_SEED,
-        help=f"random seed (default {DEMO_SEED}: the paper's stopping rule ends its search in about 40 s)",
+        help=f"random seed (default {DEMO_SEED}, a typical seed of the default optimiser)",
     )
     p.add_argument("--settings", type=Path, help="settings TOML file (defaults: the paper's)")
     _preset_argument(p)
@@ -610,7 +610,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         side="right",
         settings=args.settings,
         preset=args.preset,
-        optimizer="ga",
+        optimizer="cmaes",
         seed=args.seed,
         out=args.out,
         no_figures=True,

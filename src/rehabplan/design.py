@@ -7,7 +7,8 @@ and returns a :class:`~rehabplan.program.Program`.  A search that ends without a
 raises :class:`~rehabplan.errors.InfeasibleError` naming the constraints that fail.
 
 **Decision (finalists):** the search samples a cycle coarsely
-(``exercise.search_samples_per_cycle``), where a plan can look feasible although its force
+(``exercise.search_samples_per_cycle``, chosen from an error estimate by
+:mod:`rehabplan.search_grid` by default), where a plan can look feasible although its force
 design fails between two samples.  Every plan feasible there whose E would put it among the
 :data:`FINALISTS` best is evaluated again, with its force redesigned, on the program's grid
 (``exercise.samples_per_cycle``), and the optimiser is told that E and violation
@@ -56,6 +57,7 @@ from rehabplan.search import (
 )
 from rehabplan.search.polish import CompassPolish, polish
 from rehabplan.search.termination import PaperStall
+from rehabplan.search_grid import choose_search_grid
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.robust import Scenarios
 
@@ -109,6 +111,12 @@ class Optimizer(str, Enum):
 
     GA = "ga"
     CMAES = "cmaes"
+
+
+DEFAULT_OPTIMIZER = Optimizer.CMAES
+"""The optimiser of :func:`design`, the CLI's ``design`` and the demo: CMA-ES with restarts and
+the polish reaches a higher E than the paper's GA from every seed (``benchmarks/results/design.md``);
+the GA stays selectable (``optimizer="ga"``)."""
 
 
 @dataclass(frozen=True)
@@ -176,14 +184,17 @@ class DesignProblem:
         return np.zeros(len(results)) if self.robust is None else self.robust.violation(results)
 
 
-def design_problem(model: LegModel, settings: Settings, seed: int = 0) -> DesignProblem:
-    """The search problem for this model and these settings: sampled at the search grid, its
+def design_problem(
+    model: LegModel, settings: Settings, seed: int = 0, search_samples: int | None = None
+) -> DesignProblem:
+    """The search problem for this model and these settings: sampled at the search grid
+    (``search_samples``, default :func:`~rehabplan.search_grid.choose_search_grid`'s), its
     finalists checked on the program's grid, both stopping the static optimisation of a frame
     at the proof that it is infeasible (the program is re-evaluated exactly); with ``[robust]``
     scenarios, drawn from ``seed``, the plans are also played on the sampled models."""
-    exercise = settings.exercise.model_copy(
-        update={"samples_per_cycle": settings.exercise.search_samples_per_cycle}
-    )
+    if search_samples is None:
+        search_samples = choose_search_grid(model, settings).samples
+    exercise = settings.exercise.model_copy(update={"samples_per_cycle": search_samples})
     coarse = settings.model_copy(update={"exercise": exercise})
     return DesignProblem(
         model,
@@ -217,6 +228,8 @@ def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Ter
         population_size=cm.population_size,
         restarts=cm.restarts,
         initial_samples=cm.initial_samples,
+        run_tolerance=cm.run_tolerance,
+        restart_gain=cm.restart_gain or None,
     )
     return algorithm, any_of(MaxEvaluations(cm.max_evaluations), MaxGenerations(cm.max_generations))
 
@@ -401,7 +414,7 @@ def design(
     patient: Patient,
     settings: Settings | None = None,
     *,
-    optimizer: Optimizer | str = Optimizer.GA,
+    optimizer: Optimizer | str = DEFAULT_OPTIMIZER,
     seed: int = 0,
     callback: Callable[[GenerationRecord], None] | None = None,
 ) -> Program:
@@ -413,8 +426,8 @@ def design(
         Who the program is for.
     settings : Settings, optional
         Defaults are the paper's.
-    optimizer : {"ga", "cmaes"}
-        The paper's genetic algorithm, or CMA-ES.
+    optimizer : {"cmaes", "ga"}
+        CMA-ES (the default, :data:`DEFAULT_OPTIMIZER`) or the paper's genetic algorithm.
     seed : int
         One seed for the whole run (same seed, same program).
     callback : callable, optional
@@ -439,7 +452,8 @@ def design(
             f"optimizer: expected one of {[o.value for o in Optimizer]}, got {optimizer!r}"
         ) from None
     model = build_model(patient)
-    problem = design_problem(model, settings, seed)
+    grid = choose_search_grid(model, settings)
+    problem = design_problem(model, settings, seed, grid.samples)
     algorithm, termination = _algorithm(optimizer, settings)
     result: SearchResult = search(
         problem, algorithm, seed=seed, termination=termination, callback=callback
@@ -447,6 +461,7 @@ def design(
     candidates, finalists = _densely_feasible(problem, result, model, settings)
     evaluation, certificate = first_certified(candidates, model, settings)
     evidence = search_evidence(result, finalists)
+    evidence["search_grid"] = grid.to_dict()
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
         polished, record = _polished(evaluation, problem.space, model, settings, problem.robust)
         if polished is not evaluation:
