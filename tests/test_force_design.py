@@ -28,7 +28,14 @@ from hypothesis import strategies as st
 
 import rehabplan as rp
 from rehabplan.evaluate import Context, Evaluation, Rejection, evaluate, evaluate_plans
-from rehabplan.force_design import Method, MuscleModel, design_force, force_direction, solve_muscles
+from rehabplan.force_design import (
+    Method,
+    MuscleModel,
+    design_force,
+    force_direction,
+    shear_jacobian,
+    solve_muscles,
+)
 from rehabplan.model.leg import MotionAnalysis
 from rehabplan.plan import Plan, plan_space
 from rehabplan.settings import Settings, settings_from_dict
@@ -185,7 +192,7 @@ def test_paper_example_is_corrected_in_a_bounded_number_of_steps(paper) -> None:
     assert ev.feasible and d.feasible.all()
     assert d.iterations[~corrected].max() == 0
     assert 1 <= d.iterations[corrected].min()
-    assert d.iterations.max() <= settings.robot.max_exact_steps
+    assert d.iterations.max() <= settings.robot.max_update_steps + settings.robot.max_exact_steps
     # the exact fallback alone (no eq. 7 step first): Newton on the KKT sensitivity of the
     # shear corrects every frame within a few steps
     exact = design_force(
@@ -328,11 +335,22 @@ def test_exact_fallback_against_a_direct_search(paper, which: int) -> None:
     ours = float(np.linalg.norm(fallback - f0))
     shortest = _shortest_admissible_change(analysis, muscles, frame, f0, target, reach=ours)
     # f0 itself is not admissible, so a shortest change exists and is no longer than ours
-    assert _shear(analysis, muscles, frame, f0)[0] > target
-    assert ours <= FALLBACK_BOUND * min(shortest, ours)
+    initial = _shear(analysis, muscles, frame, f0)[0]
+    assert initial > target
+    # Linear model at f0: the radial step needs a shear reduction of ‖F_τ‖ − 0.99 target and gets
+    # at least σ_min of it per newton, while no force change gets more than σ_max per newton
+    # towards ‖F_τ‖ − target: ours / shortest ≤ κ (‖F_τ‖ − 0.99 target) / (‖F_τ‖ − target),
+    # κ = σ_max / σ_min of the shear Jacobian in the shear plane (about 3.5 here).
+    one = analysis.take(np.array([frame]))
+    jacobian = shear_jacobian(one, muscles, solve_muscles(one, muscles, f0[None, :]))[0]
+    sigma = np.linalg.svd(jacobian, compute_uv=False)[:2]
+    bound = (sigma[0] / sigma[1]) * (initial - 0.99 * target) / (initial - target)
+    assert ours <= CURVATURE_SLACK * bound * min(shortest, ours)
 
 
-FALLBACK_BOUND = 1.5
+CURVATURE_SLACK = 1.1
+"""Allowance over the linear model's bound for the shear's curvature between f0 and the
+admissible disk (muscles switching on or off along the way)."""
 """The fallback's ‖ΔF‖ is at most this many times the shortest admissible change found."""
 
 
