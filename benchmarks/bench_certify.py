@@ -23,9 +23,9 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from rehabplan.evaluate import Context  # noqa: E402
-from rehabplan.program_io import load_design  # noqa: E402
-from rehabplan.safety import certify_samples  # noqa: E402
+from rehabplan.evaluation import Context  # noqa: E402
+from rehabplan.io.program_folder import load_design  # noqa: E402
+from rehabplan.robot.safety import certify_samples  # noqa: E402
 from rehabplan.uncertainty.certificate import (  # noqa: E402
     SHEAR,
     certify_uncertain,

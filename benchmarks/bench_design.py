@@ -26,7 +26,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-from rehabplan.design import design  # noqa: E402
+from rehabplan.designer import design  # noqa: E402
 from rehabplan.errors import InfeasibleError  # noqa: E402
 from rehabplan.settings import CMAESSettings, GASettings, Settings  # noqa: E402
 

@@ -1,6 +1,6 @@
 """Benchmark: wall time of a paper-settings design of the standard adult on the compiled kernel.
 
-``rehabplan.design.design`` with the paper's settings (GA, population 100, the paper's stopping
+``rehabplan.designer.design`` with the paper's settings (GA, population 100, the paper's stopping
 rule, no generation cap beyond the settings' 200) for seeds 0-4, single thread, warm Numba disk
 cache; the cold start (a fresh process compiling the kernel into an empty cache, then one
 loading it) is timed separately.  Baseline in the same run: seed 1 with the pre-kernel NumPy
@@ -28,8 +28,8 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
 import reference_solver  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-import rehabplan.force_design as force_design  # noqa: E402
-from rehabplan.design import design  # noqa: E402
+import rehabplan.robot.force_design as force_design  # noqa: E402
+from rehabplan.designer import design  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "design_time.md"
 PATIENT = rp.Patient(1.75, 70.0)
@@ -38,7 +38,7 @@ _COLD = """
 import time
 start = time.perf_counter()
 import rehabplan as rp
-from rehabplan.design import design
+from rehabplan.designer import design
 design(rp.Patient(1.75, 70.0), seed=1)
 print(time.perf_counter() - start)
 """

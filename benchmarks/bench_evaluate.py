@@ -24,9 +24,9 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
 import reference_solver  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-import rehabplan.force_design as force_design  # noqa: E402
-from rehabplan.evaluate import Context, Evaluation, evaluate_plans  # noqa: E402
-from rehabplan.plan import plan_space  # noqa: E402
+import rehabplan.robot.force_design as force_design  # noqa: E402
+from rehabplan.evaluation import Context, Evaluation, evaluate_plans  # noqa: E402
+from rehabplan.exercise.plan import plan_space  # noqa: E402
 from rehabplan.settings import Settings  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "evaluate.md"

@@ -57,7 +57,8 @@ def run(n: int, repeat: int) -> str:
     """Time both implementations and return the markdown report."""
     import opensim
 
-    from rehabplan.export.osim_model import OsimEvaluator, build_osim_model, foot_point_in_foot
+    from rehabplan.export.osim_model import build_osim_model
+    from rehabplan.export.osim_reference import OsimEvaluator, foot_point_in_foot
 
     opensim.Logger.removeFileSink()
     model = rp.build_model(rp.Patient(1.75, 70.0, "male", "right"))

@@ -25,13 +25,13 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-from rehabplan.design import design  # noqa: E402
+from rehabplan.designer import design  # noqa: E402
 from rehabplan.errors import RehabPlanError  # noqa: E402
-from rehabplan.export.robot import export_robot  # noqa: E402
-from rehabplan.outputs import write_program_outputs  # noqa: E402
+from rehabplan.io.outputs import write_program_outputs  # noqa: E402
+from rehabplan.io.program_folder import load_design  # noqa: E402
+from rehabplan.muscles.recruitment import raise_lower_bounds  # noqa: E402
 from rehabplan.presets import load_preset  # noqa: E402
-from rehabplan.program_io import load_design  # noqa: E402
-from rehabplan.recruitment import raise_lower_bounds  # noqa: E402
+from rehabplan.robot.program import export_robot  # noqa: E402
 from rehabplan.settings import Settings  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "quadriceps.md"
@@ -76,7 +76,7 @@ def run(label: str, settings: Settings, seed: int) -> dict:
 
 def program_floor(program) -> np.ndarray | None:
     """The activation floors the program was designed with."""
-    from rehabplan.evaluate import Context
+    from rehabplan.evaluation import Context
 
     return Context.build(program.model, program.settings).muscles.min_activation
 

@@ -34,8 +34,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from rehabplan.evaluate import Context  # noqa: E402
-from rehabplan.export.robot import export_robot, read_robot_program  # noqa: E402
+from rehabplan.evaluation import Context  # noqa: E402
 from rehabplan.export.ros import (  # noqa: E402
     MCAP_FILE,
     TOPICS,
@@ -47,9 +46,10 @@ from rehabplan.export.ros import (  # noqa: E402
 )
 from rehabplan.export.ros_messages import definition  # noqa: E402
 from rehabplan.export.urdf import build_urdf  # noqa: E402
-from rehabplan.outputs import write_program_outputs  # noqa: E402
-from rehabplan.program_io import load_design  # noqa: E402
-from rehabplan.safety import program_samples  # noqa: E402
+from rehabplan.io.outputs import write_program_outputs  # noqa: E402
+from rehabplan.io.program_folder import load_design  # noqa: E402
+from rehabplan.robot.program import export_robot, read_robot_program  # noqa: E402
+from rehabplan.robot.safety import program_samples  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "ros.md"
 RATE_HZ = 1000.0

@@ -9,7 +9,7 @@ changes the plans below: the tests assert each plan's property and fail, naming 
 when a plan no longer has it.  Nothing here is picked by hand; every plan is the first one, in a
 fixed order, that has its property:
 
-- ``paper``: the program :func:`rehabplan.design.design` returns for the standard adult
+- ``paper``: the program :func:`rehabplan.designer.design` returns for the standard adult
   (1.75 m, 70 kg) with the paper's settings and seed 1 (the demo's), and the frames of its
   force design the exact fallback corrected (``exact_frames``: the first, the middle and the last
   of them) and the three frames whose force it changed most (``excess_frames``);
@@ -34,10 +34,10 @@ from typing import Any
 import numpy as np
 
 import rehabplan as rp
-from rehabplan.design import design
-from rehabplan.evaluate import Evaluation, evaluate
-from rehabplan.force_design import Method, force_direction
-from rehabplan.plan import Plan, plan_space
+from rehabplan.designer import design
+from rehabplan.evaluation import Evaluation, evaluate
+from rehabplan.exercise.plan import Plan, plan_space
+from rehabplan.robot.force_design import Method, force_direction
 from rehabplan.settings import Settings, settings_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]

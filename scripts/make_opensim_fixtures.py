@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 import rehabplan as rp
-from rehabplan.export.osim_model import OsimEvaluator, build_osim_model, foot_point_in_foot
+from rehabplan.export.osim_model import build_osim_model
+from rehabplan.export.osim_reference import OsimEvaluator, foot_point_in_foot
 from rehabplan.units import DEG
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -54,7 +54,8 @@ from typing import Any
 import numpy as np
 
 import rehabplan as rp
-from rehabplan.export.osim_model import OsimEvaluator, foot_point_in_foot, write_osim
+from rehabplan.export.osim_model import write_osim
+from rehabplan.export.osim_reference import OsimEvaluator, foot_point_in_foot
 from rehabplan.model.schema import DOF_NAMES
 from rehabplan.units import DEG
 
@@ -470,7 +471,7 @@ def make(work: Path) -> dict[str, np.ndarray]:
 
 def report(data: dict[str, np.ndarray]) -> list[str]:
     """OpenSim's own checks and rehabplan's agreement (for the log; the test asserts them)."""
-    from rehabplan.distribution import distribute_forces
+    from rehabplan.muscles.distribution import distribute_forces
 
     leg = rp.build_model(PATIENT)
     ours = distribute_forces(data["moment_arms"], data["tau"], leg.pcsa, np.zeros(27), data["f0"])

@@ -35,8 +35,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-import rehabplan.force_design as force_design  # noqa: E402
-from rehabplan.design import design  # noqa: E402
+import rehabplan.robot.force_design as force_design  # noqa: E402
+from rehabplan.designer import design  # noqa: E402
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M  # noqa: E402
 from rehabplan.settings import GASettings, Settings  # noqa: E402
 

@@ -1,6 +1,6 @@
 """Test reference: the pre-kernel, vectorised NumPy static-optimisation solver.
 
-This is ``rehabplan/distribution.py`` as it was before the compiled kernel
+This is ``rehabplan/muscles/distribution.py`` as it was before the compiled kernel
 (:mod:`rehabplan.muscles`), kept unchanged so that the tests and benchmarks can compare the
 kernel with it (same algorithm, iterated over whole batches in NumPy); it is not a runtime path.
 

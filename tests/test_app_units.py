@@ -250,7 +250,7 @@ def test_a_refused_robot_program_leaves_the_design_done_and_says_which_limit(
 
     from app_server import QUICK
 
-    import rehabplan.export.robot
+    import rehabplan.robot.program
     from rehabplan.app.db import Design, Patient
     from rehabplan.app.jobs import JobRunner
     from rehabplan.app.records import design_dict, design_view
@@ -264,7 +264,7 @@ def test_a_refused_robot_program_leaves_the_design_done_and_says_which_limit(
     def refuse(*args, **kwargs):
         raise SafetyError(refusal)
 
-    monkeypatch.setattr(rehabplan.export.robot, "export_robot", refuse)
+    monkeypatch.setattr(rehabplan.robot.program, "export_robot", refuse)
     patient = {"height_m": 1.75, "mass_kg": 70.0, "sex": "male", "side": "right"}
     outcome = run_design_job(JobSpec(1, patient, QUICK, 2, "ga"))
     assert outcome.status == "done", outcome.error  # seed 2's quick design is feasible

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import rehabplan as rp
-from rehabplan.evaluate import conventional_hip_top, evaluate_conventional
+from rehabplan.evaluation import conventional_hip_top, evaluate_conventional
 from rehabplan.settings import ExerciseSettings, Settings
 from rehabplan.units import DEG
 
@@ -72,7 +72,7 @@ def test_simplified_dynamics_changes_little_at_slow_speed(
 
 
 def _random_plans(model: rp.LegModel, settings: Settings, count: int, seed: int) -> np.ndarray:
-    from rehabplan.plan import plan_space
+    from rehabplan.exercise.plan import plan_space
 
     space = plan_space(model, settings)
     rng = np.random.default_rng(seed)
@@ -87,8 +87,8 @@ def _at(settings: Settings, samples: int) -> Settings:
 def test_torque_rate_is_that_of_the_sampled_torques_in_the_limit(standard_model) -> None:
     # E_tau by Gauss-Legendre on the smooth pieces against the spectral (Parseval) sum of the
     # inverse-dynamics torques under F_ext,0 on a 4096-sample grid (error ~1/N from the kinks)
-    from rehabplan.evaluate import Context, _cycle_of, _motion, torque_rate_indices
-    from rehabplan.force_design import force_direction
+    from rehabplan.evaluation import Context, _cycle_of, _motion, torque_rate_indices
+    from rehabplan.robot.force_design import force_direction
 
     settings = Settings()
     space, x = _random_plans(standard_model, settings, 4, seed=3)
@@ -111,7 +111,7 @@ def test_torque_rate_is_that_of_the_sampled_torques_in_the_limit(standard_model)
 def test_search_grid_e_agrees_with_the_dense_grid_on_feasible_plans(standard_model) -> None:
     # the search's 60 samples and the program's 200 give the same E (within 1 %) for every
     # random plan feasible on both grids; E_theta and E_tau do not depend on the grid at all
-    from rehabplan.evaluate import Evaluation, evaluate_plans
+    from rehabplan.evaluation import Evaluation, evaluate_plans
 
     settings = Settings()
     space, x = _random_plans(standard_model, settings, 60, seed=11)

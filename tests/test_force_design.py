@@ -27,16 +27,22 @@ from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
 
 import rehabplan as rp
-from rehabplan.evaluate import Context, Evaluation, Rejection, evaluate, evaluate_plans
-from rehabplan.force_design import Method, MuscleModel, design_force, force_direction, solve_muscles
+from rehabplan.evaluation import Context, Evaluation, Rejection, evaluate, evaluate_plans
+from rehabplan.exercise.plan import Plan, plan_space
 from rehabplan.model.leg import MotionAnalysis
-from rehabplan.plan import Plan, plan_space
+from rehabplan.robot.force_design import (
+    Method,
+    MuscleModel,
+    design_force,
+    force_direction,
+    solve_muscles,
+)
 from rehabplan.settings import Settings, settings_from_dict
 
 FIXTURE = Path(__file__).parent / "fixtures" / "force_design_plans.json"
 PLANS = json.loads(FIXTURE.read_text())
 REGENERATE = "regenerate tests/fixtures/force_design_plans.json with `make fixtures`"
-# the plan the paper-settings design (rehabplan.design.design, seed 1, the demo's) returns for
+# the plan the paper-settings design (rehabplan.designer.design, seed 1, the demo's) returns for
 # the standard adult, and frames its exact fallback corrected / its force changed most
 PAPER_PLAN = Plan.from_dict(PLANS["paper"]["plan"])
 EXACT_FRAMES = PLANS["paper"]["exact_frames"]

@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 from test_safety_export import make_design_folder
 
 from rehabplan.cli import load_patient_file, main
-from rehabplan.cohort_io import read_patients
 from rehabplan.errors import ConfigError
-from rehabplan.program_io import FILES_SHA256, load_design
+from rehabplan.io.cohort_patients import read_patients
+from rehabplan.io.program_folder import FILES_SHA256, load_design
 from rehabplan.settings import Settings, load_settings
 
 FUZZ = hyp_settings(

@@ -1,4 +1,4 @@
-"""Tests of rehabplan.indices against closed forms and independent computations."""
+"""Tests of rehabplan.exercise.indices against closed forms and independent computations."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.special import iv
 
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.indices import (
+from rehabplan.exercise.indices import (
     cycles_per_session,
     energy_efficiency,
     force_integral,
@@ -20,7 +20,7 @@ from rehabplan.indices import (
     smooth_pieces_rule,
     torque_rate_index,
 )
-from rehabplan.trajectory import quintic_cycle, straight_leg_raise, uniform_grid
+from rehabplan.exercise.trajectory import quintic_cycle, straight_leg_raise, uniform_grid
 
 # ----------------------------------------------------------------------------- jerk
 

@@ -11,7 +11,7 @@ import pytest
 import reference_solver
 from test_distribution import GROUPS, leg_problems
 
-import rehabplan.distribution as compatibility
+import rehabplan.muscles.distribution as compatibility
 from rehabplan.muscles import TOLERANCES, distribute_forces
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
 

@@ -18,9 +18,9 @@ from hypothesis import strategies as st
 
 import rehabplan as rp
 from rehabplan.cli import main
-from rehabplan.design import design
-from rehabplan.evaluate import Context
-from rehabplan.force_design import solve_muscles
+from rehabplan.designer import design
+from rehabplan.evaluation import Context
+from rehabplan.io.outputs import write_program_outputs
 from rehabplan.online import (
     SCENARIOS,
     Command,
@@ -40,7 +40,7 @@ from rehabplan.online import (
     simulate,
 )
 from rehabplan.online.shear import min_norm_step
-from rehabplan.outputs import write_program_outputs
+from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
 

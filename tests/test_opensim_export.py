@@ -19,9 +19,9 @@ from rehabplan.export.opensim_files import (
     MOTION_FILE,
     export_opensim,
 )
-from rehabplan.export.osim_model import OsimEvaluator, foot_point_in_foot
+from rehabplan.export.osim_reference import OsimEvaluator, foot_point_in_foot
+from rehabplan.io.program_folder import LoadedDesign, load_design
 from rehabplan.model.schema import DOF_NAMES
-from rehabplan.program_io import LoadedDesign, load_design
 from rehabplan.units import DEG
 
 osim = pytest.importorskip("opensim")

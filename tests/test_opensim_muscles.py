@@ -14,7 +14,7 @@ from test_safety_export import make_design_folder
 
 from rehabplan.export.opensim_files import LOADS_FILE, MODEL_FILE, MOTION_FILE, export_opensim
 from rehabplan.export.osim_model import ACTIVE_WIDTH_SCALE
-from rehabplan.program_io import LoadedDesign, load_design
+from rehabplan.io.program_folder import LoadedDesign, load_design
 
 osim = pytest.importorskip("opensim")
 pytestmark = [pytest.mark.opensim, pytest.mark.slow]

@@ -114,7 +114,8 @@ def test_moment_arms_match_opensim(reference: tuple[dict[str, np.ndarray], rp.Le
 def test_exported_osim_loads_and_matches(tmp_path: Path, standard_model: rp.LegModel) -> None:
     opensim = pytest.importorskip("opensim")
     opensim.Logger.removeFileSink()
-    from rehabplan.export.osim_model import OsimEvaluator, foot_point_in_foot, write_osim
+    from rehabplan.export.osim_model import write_osim
+    from rehabplan.export.osim_reference import OsimEvaluator, foot_point_in_foot
 
     path = tmp_path / "leg.osim"
     write_osim(standard_model, path)

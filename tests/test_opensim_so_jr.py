@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import rehabplan as rp
-from rehabplan.distribution import distribute_forces
 from rehabplan.model.geometry import path_state
 from rehabplan.model.kinematics import TIBIA
 from rehabplan.model.reactions import DISTAL_BODIES, pull_directions
+from rehabplan.muscles.distribution import distribute_forces
 
 FIXTURE = Path(__file__).parent / "fixtures" / "opensim_so_jr_reference.npz"
 ACTIVATION_TOL = 2e-3  # OpenSim notes: SO activations at convergence 1e-8

@@ -16,9 +16,9 @@ from test_safety_export import hand_built_program, make_design_folder
 
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.export.files import replaced_directory, write_design
-from rehabplan.export.robot import CSV_FILE, JSON_FILE, export_robot
-from rehabplan.program_io import FILES_SHA256, load_design
+from rehabplan.io.files import replaced_directory, write_design
+from rehabplan.io.program_folder import FILES_SHA256, load_design
+from rehabplan.robot.program import CSV_FILE, JSON_FILE, export_robot
 from rehabplan.settings import LimitSettings, Settings
 
 

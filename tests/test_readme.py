@@ -11,7 +11,7 @@ import pytest
 
 import rehabplan as rp
 from rehabplan.cli import build_parser, load_patient_file
-from rehabplan.outputs import write_program_outputs
+from rehabplan.io.outputs import write_program_outputs
 from rehabplan.settings import Settings, load_settings
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""Recruitment floors (rehabplan.recruitment), settings presets and the quadriceps preset."""
+"""Recruitment floors (rehabplan.muscles.recruitment), settings presets and the quadriceps preset."""
 
 from __future__ import annotations
 
@@ -10,16 +10,16 @@ import pytest
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.evaluate import Context, evaluate_plans
-from rehabplan.force_design import solve_muscles
-from rehabplan.plan import plan_space
-from rehabplan.presets import available, load_preset, merge, preset_values
-from rehabplan.recruitment import (
+from rehabplan.evaluation import Context, evaluate_plans
+from rehabplan.exercise.plan import plan_space
+from rehabplan.muscles.recruitment import (
     KNEE_CO_CONTRACTION,
     Recruitment,
     activation_floors,
     raise_lower_bounds,
 )
+from rehabplan.presets import available, load_preset, merge, preset_values
+from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.units import DEG
 
@@ -218,10 +218,10 @@ def test_a_quadriceps_plan_loads_the_vasti_within_the_shear_limit(
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_quadriceps_preset_designs_train_the_vasti(seed: int, tmp_path: Path) -> None:
     """Designed and certified programs of the preset, for several seeds (small GA budget)."""
-    from rehabplan.design import design
-    from rehabplan.export.robot import export_robot
-    from rehabplan.outputs import write_program_outputs
-    from rehabplan.program_io import load_design
+    from rehabplan.designer import design
+    from rehabplan.io.outputs import write_program_outputs
+    from rehabplan.io.program_folder import load_design
+    from rehabplan.robot.program import export_robot
 
     s = load_preset("quadriceps", {"ga": {"population_size": 24, "max_generations": 3}})
     program = design(rp.Patient(1.75, 70.0), s, seed=seed)

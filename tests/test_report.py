@@ -16,9 +16,9 @@ from browser import chromium_path
 from matplotlib.quiver import Quiver
 
 import rehabplan as rp
-from rehabplan.design import design
+from rehabplan.designer import design
 from rehabplan.errors import ModelError, RehabPlanError
-from rehabplan.evaluate import Evaluation, conventional_hip_top, evaluate_conventional
+from rehabplan.evaluation import Evaluation, conventional_hip_top, evaluate_conventional
 from rehabplan.program import Program
 from rehabplan.report import (
     comparison_figure,

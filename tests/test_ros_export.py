@@ -18,15 +18,7 @@ from test_safety_export import make_design_folder
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.evaluate import Context
-from rehabplan.export.robot import (
-    CSV_FILE,
-    DEFAULT_BASE_POSE,
-    JSON_FILE,
-    BasePose,
-    export_robot,
-    read_robot_program,
-)
+from rehabplan.evaluation import Context
 from rehabplan.export.ros import (
     MCAP_FILE,
     SIMULATION_TOPICS,
@@ -39,8 +31,16 @@ from rehabplan.export.ros import (
 from rehabplan.export.ros_cdr import CdrBatch
 from rehabplan.export.ros_messages import definition
 from rehabplan.export.urdf import JOINT_NAMES, build_urdf, quaternion_matrix
-from rehabplan.program_io import LoadedDesign, load_design
-from rehabplan.safety import program_samples
+from rehabplan.io.program_folder import LoadedDesign, load_design
+from rehabplan.robot.program import (
+    CSV_FILE,
+    DEFAULT_BASE_POSE,
+    JSON_FILE,
+    BasePose,
+    export_robot,
+    read_robot_program,
+)
+from rehabplan.robot.safety import program_samples
 
 yourdfpy = pytest.importorskip("yourdfpy")
 mcap_reader = pytest.importorskip("mcap.reader")

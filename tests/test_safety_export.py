@@ -16,8 +16,14 @@ import pytest
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError, ModelError, SafetyError
-from rehabplan.evaluate import Context, evaluate_conventional, evaluate_plans
-from rehabplan.export.robot import (
+from rehabplan.evaluation import Context, evaluate_conventional, evaluate_plans
+from rehabplan.exercise.plan import Plan
+from rehabplan.exercise.trajectory import check_limits
+from rehabplan.io.outputs import write_program_outputs
+from rehabplan.io.program_folder import LoadedDesign, load_design
+from rehabplan.program import Program
+from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.program import (
     COLUMNS,
     CSV_FILE,
     JSON_FILE,
@@ -26,12 +32,7 @@ from rehabplan.export.robot import (
     read_robot_program,
     recertify,
 )
-from rehabplan.force_design import solve_muscles
-from rehabplan.outputs import write_program_outputs
-from rehabplan.plan import Plan
-from rehabplan.program import Program
-from rehabplan.program_io import LoadedDesign, load_design
-from rehabplan.safety import (
+from rehabplan.robot.safety import (
     ContinuityLimits,
     Envelope,
     ForceProfile,
@@ -44,7 +45,6 @@ from rehabplan.safety import (
 )
 from rehabplan.search import SearchResult
 from rehabplan.settings import LimitSettings, Settings
-from rehabplan.trajectory import check_limits
 from rehabplan.units import DEG
 
 PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
@@ -168,8 +168,8 @@ def test_force_profile_interpolates_the_design_is_c1_across_the_cycle_and_never_
 def test_export_corrects_the_samples_where_the_interpolated_force_exceeds_the_limit(
     loaded: LoadedDesign,
 ) -> None:
-    from rehabplan.export.robot import program_force
-    from rehabplan.safety import program_samples, sample_times
+    from rehabplan.robot.program import program_force
+    from rehabplan.robot.safety import program_samples, sample_times
 
     context = Context.build(loaded.model, loaded.settings)
     t = sample_times(loaded.plan.period, 200.0)

@@ -1,4 +1,4 @@
-"""Tests of rehabplan.trajectory: closure, continuity, derivatives, extrema, limits, helpers."""
+"""Tests of rehabplan.exercise.trajectory: closure, continuity, derivatives, extrema, limits, helpers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rehabplan.errors import ConfigError
-from rehabplan.trajectory import (
+from rehabplan.exercise.trajectory import (
     TABLE_I_LIMITS,
     CycleLimits,
     JointLimit,

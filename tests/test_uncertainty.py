@@ -14,10 +14,10 @@ import pytest
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.evaluate import Context
+from rehabplan.evaluation import Context
+from rehabplan.exercise.plan import Plan
 from rehabplan.model.passive import PASSIVE_KEYS
-from rehabplan.plan import Plan
-from rehabplan.safety import Envelope, program_samples, sample_times
+from rehabplan.robot.safety import Envelope, program_samples, sample_times
 from rehabplan.settings import LimitSettings, Settings, UncertaintySettings, settings_from_dict
 from rehabplan.uncertainty.certificate import (
     MODEL_LIMITS,
@@ -257,7 +257,7 @@ def test_dask_gives_the_local_result() -> None:
 def test_cli_writes_the_certificate_files(tmp_path: Path) -> None:
     from test_safety_export import hand_built_program
 
-    from rehabplan.outputs import write_program_outputs
+    from rehabplan.io.outputs import write_program_outputs
 
     folder = write_program_outputs(hand_built_program(), tmp_path / "design", figures=False)
     (tmp_path / "u.toml").write_text(

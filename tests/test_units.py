@@ -7,10 +7,10 @@ from __future__ import annotations
 import pytest
 from test_safety_export import hand_built_program
 
-from rehabplan.export.files import design_tables
-from rehabplan.export.robot import COLUMNS, UNITS
+from rehabplan.io.files import design_tables
 from rehabplan.report.html import NAMED_UNITS, flatten, split_unit
-from rehabplan.safety import Envelope, ForceProfile, certify
+from rehabplan.robot.program import COLUMNS, UNITS
+from rehabplan.robot.safety import Envelope, ForceProfile, certify
 from rehabplan.units import DEG, UNIT_SUFFIXES, unit_suffix
 
 COUNTS = {"passed", "samples", "at_sample", "violating_samples", "non_finite_samples", "factor"}

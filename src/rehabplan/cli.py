@@ -101,9 +101,9 @@ def _preset_argument(p: argparse.ArgumentParser) -> None:
 
 def cmd_design(args: argparse.Namespace) -> int:
     """Design, then write the program, figures and report."""
-    from rehabplan.design import design
-    from rehabplan.export.files import check_replaceable
-    from rehabplan.outputs import write_program_outputs
+    from rehabplan.designer import design
+    from rehabplan.io.files import check_replaceable
+    from rehabplan.io.outputs import write_program_outputs
     from rehabplan.search import RichProgress
 
     check_replaceable(args.out)  # before the search, which takes minutes
@@ -129,8 +129,8 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 def cmd_model(args: argparse.Namespace) -> int:
     """Write the scaled model's summary tables and moment-arm figure."""
+    from rehabplan.io.outputs import write_model_summary
     from rehabplan.model.leg import build_model
-    from rehabplan.outputs import write_model_summary
 
     model = build_model(patient_from_args(args))
     write_model_summary(model, args.out)
@@ -140,7 +140,7 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 def parse_rate_hz(text: str) -> float:
     """The ``--rate-hz`` value (Hz), within the robot export's accepted range."""
-    from rehabplan.export.robot import RATE_RANGE_HZ
+    from rehabplan.robot.program import RATE_RANGE_HZ
 
     low, high = RATE_RANGE_HZ
     try:
@@ -155,8 +155,8 @@ def parse_rate_hz(text: str) -> float:
 
 
 def parse_base_pose(text: str):
-    """The ``--base-pose x,y,z,rz,ry,rx`` value (m, deg) as a :class:`~rehabplan.export.robot.BasePose`."""
-    from rehabplan.export.robot import BasePose
+    """The ``--base-pose x,y,z,rz,ry,rx`` value (m, deg) as a :class:`~rehabplan.robot.program.BasePose`."""
+    from rehabplan.robot.program import BasePose
 
     try:
         values = [float(v) for v in text.split(",")]
@@ -174,8 +174,8 @@ def parse_base_pose(text: str):
 
 def cmd_export_robot(args: argparse.Namespace) -> int:
     """Certify the design's robot program and write it into the design folder."""
-    from rehabplan.export.robot import CSV_FILE, DEFAULT_BASE_POSE, export_robot
-    from rehabplan.program_io import load_design
+    from rehabplan.io.program_folder import load_design
+    from rehabplan.robot.program import CSV_FILE, DEFAULT_BASE_POSE, export_robot
 
     rate = parse_rate_hz(args.rate_hz)
     base = DEFAULT_BASE_POSE if args.base_pose is None else parse_base_pose(args.base_pose)
@@ -192,7 +192,7 @@ def cmd_export_robot(args: argparse.Namespace) -> int:
 def cmd_export_ros(args: argparse.Namespace) -> int:
     """Write the design's certified robot program as leg.urdf and program.mcap (ROS 2)."""
     from rehabplan.export.ros import export_ros
-    from rehabplan.program_io import load_design
+    from rehabplan.io.program_folder import load_design
 
     rate = None if args.rate_hz is None else parse_rate_hz(args.rate_hz)
     base = None if args.base_pose is None else parse_base_pose(args.base_pose)
@@ -208,7 +208,7 @@ def cmd_export_ros(args: argparse.Namespace) -> int:
 def cmd_export_opensim(args: argparse.Namespace) -> int:
     """Write the design as OpenSim model, motion and external-load files."""
     from rehabplan.export.opensim_files import export_opensim
-    from rehabplan.program_io import load_design
+    from rehabplan.io.program_folder import load_design
 
     export_opensim(load_design(args.dir), actuators=args.actuators)
     err.print(
@@ -219,7 +219,7 @@ def cmd_export_opensim(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Re-render a design folder's figures and report.html."""
-    from rehabplan.program_io import load_design
+    from rehabplan.io.program_folder import load_design
     from rehabplan.report import write_figures_and_report
 
     write_figures_and_report(load_design(args.dir).program(), Path(args.dir))
@@ -236,9 +236,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     CSV and its figure into the design folder (or ``--out``)."""
     import numpy as np
 
+    from rehabplan.io.program_folder import load_design
     from rehabplan.online import SCENARIOS, State, make_scenario, simulate
     from rehabplan.online.output import write_simulation
-    from rehabplan.program_io import load_design
 
     if args.scenario not in SCENARIOS:
         raise ConfigError(
@@ -300,8 +300,8 @@ EXIT_INTERRUPTED = 130
 def cmd_cohort(args: argparse.Namespace) -> int:
     """Design every patient of a table on Dask; exit 1 if any errored, else 2 if a row was
     invalid, else 3 if any was infeasible, else 0 (130 when interrupted)."""
-    from rehabplan.cohort import run_cohort
-    from rehabplan.cohort_io import COHORT_CSV, Status
+    from rehabplan.cohort.run import run_cohort
+    from rehabplan.io.cohort_table import COHORT_CSV, Status
 
     if args.scheduler is not None and args.workers is not None:
         raise ConfigError(
@@ -346,7 +346,7 @@ patients table columns: id, height_m, mass_kg, sex, side; optional per-patient o
 hip_flexion_max_deg, knee_flexion_max_deg), k1, k2.  Bad rows are reported with their line
 and field and written to cohort.csv as "invalid"; the others go on.
 
-Patient ID is designed with seed rehabplan.cohort.patient_seed(SEED, ID) (the seed column of
+Patient ID is designed with seed rehabplan.cohort.run.patient_seed(SEED, ID) (the seed column of
 cohort.csv): `rehabplan design --seed <it>` with the same patient and settings reproduces
 DIR/ID/program.json.  Rerunning the same command skips finished patients.
 
@@ -543,7 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_certify(args: argparse.Namespace) -> int:
     """Certify a design's program on sampled patient models; write
     ``certificate_uncertainty.json`` and its figures into DIR."""
-    from rehabplan.program_io import load_design
+    from rehabplan.io.program_folder import load_design
     from rehabplan.uncertainty.certificate import (
         SHEAR,
         certify_uncertain,
@@ -565,9 +565,9 @@ def cmd_certify(args: argparse.Namespace) -> int:
     if args.scheduler is None:
         cert = certify_uncertain(program, samples=args.samples, seed=args.seed, mapper=local_mapper)
     else:
-        from rehabplan.cohort import _client
+        from rehabplan.cohort.run import dask_client
 
-        with _client(args.scheduler, 0) as client:
+        with dask_client(args.scheduler, 0) as client:
             cert = certify_uncertain(
                 program, samples=args.samples, seed=args.seed, mapper=dask_mapper(client)
             )
@@ -587,7 +587,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """The quick-start job: design for the standard adult, certify and export the robot
     program, and write the figures and report (which then show the certificate)."""
-    from rehabplan.program_io import load_design
+    from rehabplan.io.program_folder import load_design
     from rehabplan.report import write_figures_and_report
 
     ns = argparse.Namespace(

@@ -11,7 +11,7 @@ import numpy as np
 from rehabplan import __version__
 from rehabplan.config import Patient
 from rehabplan.errors import ModelError
-from rehabplan.evaluate import Evaluation
+from rehabplan.evaluation import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.search import SearchResult
 from rehabplan.settings import QUADRICEPS, Settings
@@ -42,7 +42,7 @@ def summary(evaluation: Evaluation, model: LegModel) -> dict[str, float]:
 
 @dataclass(frozen=True, eq=False)
 class Program:
-    """The result of :func:`rehabplan.design.design`."""
+    """The result of :func:`rehabplan.designer.design`."""
 
     patient: Patient
     settings: Settings
@@ -55,7 +55,7 @@ class Program:
     conventional: Evaluation
     search: SearchResult
     evidence: dict[str, Any] = field(default_factory=dict)
-    """How the search converged (:func:`rehabplan.design.search_evidence`), in ``program.json``."""
+    """How the search converged (:func:`rehabplan.designer.search_evidence`), in ``program.json``."""
 
     @classmethod
     def create(

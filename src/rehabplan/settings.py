@@ -24,7 +24,7 @@ from pydantic_core import ErrorDetails
 from rehabplan.config import CompressionAxis
 from rehabplan.errors import ConfigError
 from rehabplan.model.schema import DOF_NAMES
-from rehabplan.recruitment import Recruitment
+from rehabplan.muscles.recruitment import Recruitment
 from rehabplan.units import DEG
 
 PAPER_SIGN = {"hip_flexion": -1.0, "knee_flexion": 1.0}
@@ -188,7 +188,7 @@ class MuscleSettings(Record):
     reserve_max_N_m: Finite = Field(10.0, ge=0.0, le=100.0)
     """Bound on each reserve torque (N·m)."""
     recruitment: Recruitment = Recruitment.PAPER
-    """Recruitment model (:mod:`rehabplan.recruitment`): ``"paper"`` (min Σ(f/PCSA)³ within
+    """Recruitment model (:mod:`rehabplan.muscles.recruitment`): ``"paper"`` (min Σ(f/PCSA)³ within
     the Hill bounds), ``"co_contraction"`` (the knee's extensors and flexors held at least at
     ``co_contraction_activation``) or ``"emg_bounds"`` (per-actuator activation floors from
     ``min_activation``).  All keep the paper's criterion and raise lower force bounds only."""

@@ -3,8 +3,8 @@
 A FastAPI app on one SQLAlchemy database (SQLite in the data folder by default) with users,
 patients, designs and an audit log.  Design jobs queue in the database and run in worker
 processes (or on a Dask scheduler) through the same public API as the command line
-(:func:`rehabplan.design.design`, :func:`rehabplan.outputs.write_program_outputs`,
-:func:`rehabplan.export.robot.export_robot`); the app itself contains no physics.
+(:func:`rehabplan.designer.design`, :func:`rehabplan.io.outputs.write_program_outputs`,
+:func:`rehabplan.robot.program.export_robot`); the app itself contains no physics.
 
 Modules: :mod:`~rehabplan.app.db` (tables and schema versions), :mod:`~rehabplan.app.security`
 (passwords, sessions, tokens), :mod:`~rehabplan.app.auth` (who is asking),

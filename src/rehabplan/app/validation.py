@@ -13,7 +13,7 @@ from typing import Any
 
 from rehabplan import presets
 from rehabplan.config import HEIGHT_RANGE_M, MASS_RANGE_KG, Patient, check_number
-from rehabplan.design import Optimizer
+from rehabplan.designer import Optimizer
 from rehabplan.errors import ConfigError
 from rehabplan.settings import settings_from_dict
 

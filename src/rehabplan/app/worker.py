@@ -1,6 +1,6 @@
 """What a design worker runs: one job, the command line's path, its files in memory.
 
-:func:`run_design_job` calls :func:`rehabplan.design.design`, writes the design's files as
+:func:`run_design_job` calls :func:`rehabplan.designer.design`, writes the design's files as
 ``rehabplan design`` does, certifies the robot program at the default rate as ``rehabplan
 export robot`` would, then draws the figures and ``report.html`` (which then show the
 certificate), like ``rehabplan demo``.  A robot program the certificate refuses leaves the
@@ -57,12 +57,12 @@ def run_design_job(spec: JobSpec, progress: Progress | None = None) -> JobOutcom
     worker's; no plan satisfying the constraints is ``infeasible``.
     """
     from rehabplan.config import Patient
-    from rehabplan.design import design
+    from rehabplan.designer import design
     from rehabplan.errors import InfeasibleError, SafetyError
-    from rehabplan.export.robot import export_robot
-    from rehabplan.outputs import write_program_outputs
-    from rehabplan.program_io import load_design
+    from rehabplan.io.outputs import write_program_outputs
+    from rehabplan.io.program_folder import load_design
     from rehabplan.report import write_figures_and_report
+    from rehabplan.robot.program import export_robot
     from rehabplan.settings import settings_from_dict
 
     def report(fraction: float) -> None:

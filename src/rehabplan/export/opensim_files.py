@@ -20,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from rehabplan.export.files import atomic_directory
-from rehabplan.export.osim_model import BODY_NAMES, Actuators, _osim, write_osim
+from rehabplan.export.osim_model import BODY_NAMES, Actuators, write_osim
+from rehabplan.export.osim_model import opensim_api
+from rehabplan.io.files import atomic_directory
+from rehabplan.io.program_folder import LoadedDesign
 from rehabplan.model.schema import DOF_NAMES
-from rehabplan.program_io import LoadedDesign
 from rehabplan.units import DEG
 
 MODEL_FILE = "model.osim"
@@ -111,7 +112,7 @@ def export_opensim(
     Parameters
     ----------
     loaded : LoadedDesign
-        The design (:func:`rehabplan.program_io.load_design`).
+        The design (:func:`rehabplan.io.program_folder.load_design`).
     out_dir : str or Path, optional
         Destination folder; default the design's own folder.  All four files are written, or
         none.
@@ -125,7 +126,7 @@ def export_opensim(
         The folder.
     """
     out = Path(loaded.folder if out_dir is None else out_dir)
-    osim = _osim()
+    osim = opensim_api()
     t, q, force, point = _cycle_with_end(loaded)
     with atomic_directory(out) as tmp:
         write_osim(loaded.model, tmp / MODEL_FILE, Actuators(actuators))

@@ -30,14 +30,8 @@ Model layout (SI units throughout):
   (condition on the rehabplan coordinate, so an OpenSim ``knee_angle`` range [a, b] becomes a
   ``knee_flexion`` range [-b, -a]) and ``MovingPathPoint`` (x, y splines of ``knee_flexion``).
 
-Splines.  rehabplan uses natural cubic splines; OpenSim 4.x has none (the type name
-``NaturalCubicSpline`` is an alias of ``SimmSpline``, whose end conditions are Forsythe–Malcolm–
-Moler's, not natural).  A natural cubic spline is nevertheless reproduced exactly by a
-``SimmSpline``: insert two extra knots in each end interval (values from the natural spline,
-computed here independently of SciPy).  The natural spline is a C² piecewise cubic on the
-refined knots, and on the first and last three refined intervals it is one cubic, so it satisfies
-the FMM end conditions (third derivative of the cubic through the four end points); the spline
-interpolant with those end conditions is unique, hence equal to it inside the knot range.
+Splines: a natural cubic spline becomes an OpenSim ``SimmSpline`` exactly
+(:mod:`rehabplan.export.osim_splines`).
 
 Left leg.  rehabplan models the right leg and mirrors in the pelvis's sagittal plane at its
 interface (z negated).  The replica of a left leg is the actual mirror image: every point and
@@ -57,6 +51,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rehabplan.config import Side
+from rehabplan.export.osim_splines import flexion_spline_knots
 from rehabplan.model.hill import STRAIN_AT_F0, V_MAX
 from rehabplan.model.kinematics import PlanarSpline
 from rehabplan.model.schema import DOF_NAMES
@@ -84,7 +79,7 @@ KNEE_COORD = DOF_NAMES[3]
 ANKLE_COORDS = DOF_NAMES[4:7]
 
 
-def _osim() -> Any:
+def opensim_api() -> Any:
     """Import ``opensim`` (an optional dependency) with a helpful message."""
     try:
         import opensim
@@ -100,84 +95,15 @@ def mirror_vector(side: Side) -> np.ndarray:
     return np.array([1.0, 1.0, -1.0]) if side is Side.LEFT else np.ones(3)
 
 
-def _vec3(v: np.ndarray) -> Any:
-    osim = _osim()
+def vec3(v: np.ndarray) -> Any:
+    osim = opensim_api()
     v = np.asarray(v, dtype=float)
     return osim.Vec3(float(v[0]), float(v[1]), float(v[2]))
 
 
-# ---- splines --------------------------------------------------------------------------------
-def natural_spline_second_derivatives(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Second derivatives at the knots of the natural cubic spline through ``(x, y)``.
-
-    Parameters
-    ----------
-    x : numpy.ndarray
-        (n,) strictly increasing knots (any unit, here rad).
-    y : numpy.ndarray
-        (n,) values (here m).
-
-    Returns
-    -------
-    numpy.ndarray
-        (n,) ``s''(x_i)`` (unit of y per unit of x squared), zero at both ends.
-    """
-    n = x.size
-    h = np.diff(x)
-    a = np.zeros((n, n))
-    rhs = np.zeros(n)
-    a[0, 0] = a[-1, -1] = 1.0
-    for i in range(1, n - 1):
-        a[i, i - 1], a[i, i], a[i, i + 1] = h[i - 1], 2.0 * (h[i - 1] + h[i]), h[i]
-        rhs[i] = 6.0 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1])
-    return np.linalg.solve(a, rhs)
-
-
-def natural_spline_eval(x: np.ndarray, y: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Evaluate the natural cubic spline through ``(x, y)`` at ``t`` (inside ``[x0, xn]``)."""
-    m = natural_spline_second_derivatives(x, y)
-    i = np.clip(np.searchsorted(x, t, side="right") - 1, 0, x.size - 2)
-    h = x[i + 1] - x[i]
-    a, b = (x[i + 1] - t) / h, (t - x[i]) / h
-    return a * y[i] + b * y[i + 1] + ((a**3 - a) * m[i] + (b**3 - b) * m[i + 1]) * h**2 / 6.0
-
-
-def refined_knots(x: np.ndarray) -> np.ndarray:
-    """Knots ``x`` plus two points at thirds of the first and of the last interval."""
-    thirds = np.array([1.0 / 3.0, 2.0 / 3.0])
-    extra = np.concatenate([x[0] + (x[1] - x[0]) * thirds, x[-2] + (x[-1] - x[-2]) * thirds])
-    return np.sort(np.concatenate([x, extra]))
-
-
-def flexion_spline_knots(
-    theta_knots: np.ndarray, values: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Knots of a ``SimmSpline`` of ``knee_flexion`` equal to a natural spline of ``theta = -knee_flexion``.
-
-    Parameters
-    ----------
-    theta_knots : numpy.ndarray
-        (n,) increasing knots in the OpenSim knee angle ``theta`` (rad).
-    values : numpy.ndarray
-        (n,) natural-spline values at the knots (m).
-
-    Returns
-    -------
-    tuple of numpy.ndarray
-        (n + 4,) increasing ``knee_flexion`` knots (rad) and values (m): the negated, reversed
-        knots plus two refinement points in each end interval (see the module notes).
-    """
-    flex_knots = -np.asarray(theta_knots, dtype=float)[::-1]
-    flex_values = np.asarray(values, dtype=float)[::-1]
-    fine = refined_knots(flex_knots)
-    fine_values = natural_spline_eval(flex_knots, flex_values, fine)
-    fine_values[np.isin(fine, flex_knots)] = flex_values  # keep the knot values bit-exact
-    return fine, fine_values
-
-
 def simm_spline(knots: np.ndarray, values: np.ndarray) -> Any:
     """An ``opensim.SimmSpline`` through ``(knots, values)``."""
-    osim = _osim()
+    osim = opensim_api()
     spline = osim.SimmSpline()
     for k, v in zip(knots, values):
         spline.addPoint(float(k), float(v))
@@ -208,7 +134,7 @@ def _spline_knots(spline: Any) -> tuple[np.ndarray, np.ndarray]:
 # ---- bodies and joints ----------------------------------------------------------------------
 def _add_bodies(model: Any, leg: LegModel, mirror: np.ndarray) -> dict[str, Any]:
     """Add femur, tibia and foot (kg, m, kg·m² about the centre of mass, body axes)."""
-    osim = _osim()
+    osim = opensim_api()
     inertia = leg.scaled.inertia
     bodies = {}
     m3 = np.diag(mirror)
@@ -217,7 +143,7 @@ def _add_bodies(model: Any, leg: LegModel, mirror: np.ndarray) -> dict[str, Any]
         body = osim.Body(
             name,
             float(inertia.mass[b]),
-            _vec3(inertia.com[b] * mirror),
+            vec3(inertia.com[b] * mirror),
             osim.Inertia(
                 float(i[0, 0]),
                 float(i[1, 1]),
@@ -240,7 +166,7 @@ def _rotation_axes(mirror: np.ndarray) -> list[tuple[float, float, float]]:
 
 def _ball_transform(coords: tuple[str, ...], mirror: np.ndarray) -> Any:
     """SpatialTransform: body-fixed Z–X–Y rotations by ``coords``, no translation."""
-    osim = _osim()
+    osim = opensim_api()
     st = osim.SpatialTransform()
     for i, (name, axis) in enumerate(zip(coords, _rotation_axes(mirror))):
         ta = st.updTransformAxis(i)
@@ -255,7 +181,7 @@ def _ball_transform(coords: tuple[str, ...], mirror: np.ndarray) -> Any:
 
 def _knee_transform(knee: PlanarSpline) -> Any:
     """SpatialTransform of the knee: Rz(-knee_flexion), tibia origin ``(tx, ty, 0)`` in the femur."""
-    osim = _osim()
+    osim = opensim_api()
     st = osim.SpatialTransform()
     for i, axis in enumerate(((0, 0, 1), (1, 0, 0), (0, 1, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1))):
         st.updTransformAxis(i).setAxis(osim.Vec3(*(float(a) for a in axis)))
@@ -275,7 +201,7 @@ def _knee_transform(knee: PlanarSpline) -> Any:
 
 def _add_joints(model: Any, leg: LegModel, bodies: dict[str, Any], mirror: np.ndarray) -> None:
     """Add hip, knee and ankle CustomJoints and set coordinate ranges (rad)."""
-    osim = _osim()
+    osim = opensim_api()
     g = leg.scaled.geometry
     zero = osim.Vec3(0.0)
     specs = (
@@ -296,7 +222,7 @@ def _add_joints(model: Any, leg: LegModel, bodies: dict[str, Any], mirror: np.nd
         ),
     )
     for name, parent, location, child, transform in specs:
-        joint = osim.CustomJoint(name, parent, _vec3(location), zero, child, zero, zero, transform)
+        joint = osim.CustomJoint(name, parent, vec3(location), zero, child, zero, zero, transform)
         model.addJoint(joint)
     coords = model.updCoordinateSet()
     for name, (low, high) in zip(DOF_NAMES, leg.dof_ranges):
@@ -316,7 +242,7 @@ def _moving_point(
     name: str, frame: Any, spline: PlanarSpline, coord: Any, mirror: np.ndarray
 ) -> Any:
     """A MovingPathPoint whose tibia-frame x, y follow ``spline`` of the knee (z constant)."""
-    osim = _osim()
+    osim = opensim_api()
     point = osim.MovingPathPoint()
     point.setName(name)
     point.setParentFrame(frame)
@@ -333,12 +259,12 @@ def _conditional_point(
     name: str, frame: Any, location: np.ndarray, coord: Any, sign: float, low: float, high: float
 ) -> Any:
     """A ConditionalPathPoint active while ``sign * coordinate`` is in ``[low, high]`` (rad)."""
-    osim = _osim()
+    osim = opensim_api()
     lo, hi = sorted((sign * low, sign * high))
     point = osim.ConditionalPathPoint()
     point.setName(name)
     point.setParentFrame(frame)
-    point.setLocation(_vec3(location))
+    point.setLocation(vec3(location))
     point.setCoordinate(coord)
     point.setRangeMin(float(lo))
     point.setRangeMax(float(hi))
@@ -347,7 +273,7 @@ def _conditional_point(
 
 def _muscle(leg: LegModel, m: int) -> Any:
     """Actuator ``m`` as a DeGrooteFregly2016Muscle with rehabplan's Hill parameters."""
-    osim = _osim()
+    osim = opensim_api()
     p = leg.scaled.muscles
     muscle = osim.DeGrooteFregly2016Muscle()
     muscle.set_max_isometric_force(float(p.f0[m]))
@@ -367,7 +293,7 @@ def _add_actuators(
 ) -> None:
     """Add the 27 actuators (muscles, or PathActuators of optimal force F0) with their paths;
     controls 0…1."""
-    osim = _osim()
+    osim = opensim_api()
     paths = leg.scaled.geometry.paths
     moving = dict(paths.moving)
     coords = model.updCoordinateSet()
@@ -399,7 +325,7 @@ def _add_actuators(
                     high,
                 )
             else:
-                act.addNewPathPoint(pname, frame, _vec3(paths.local[p] * mirror))
+                act.addNewPathPoint(pname, frame, vec3(paths.local[p] * mirror))
                 continue
             point_set.adoptAndAppend(point)
         model.addForce(act)
@@ -425,12 +351,12 @@ def build_osim_model(
     opensim.Model
         The replica, finalised (``finalizeConnections`` done); call ``initSystem()`` to use it.
     """
-    osim = _osim()
+    osim = opensim_api()
     mirror = mirror_vector(leg.patient.side)
     model = osim.Model()
     p = leg.patient
     model.setName(name or f"rehabplan_{p.side.value}_{p.height_m:g}m_{p.mass_kg:g}kg")
-    model.setGravity(_vec3(leg.gravity))
+    model.setGravity(vec3(leg.gravity))
     bodies = _add_bodies(model, leg, mirror)
     _add_joints(model, leg, bodies, mirror)
     _add_actuators(model, leg, bodies, mirror, Actuators(actuators))
@@ -505,117 +431,3 @@ def write_osim(
     with open(path, "w", encoding="utf-8") as fh:
         fh.write(_full_precision_splines(text, spline_tables(leg)))
     return model
-
-
-def foot_point_in_foot(leg: LegModel) -> np.ndarray:
-    """(3,) where the robot holds the foot, in the replica's foot frame (m).
-
-    For the left leg this is the mirror image of rehabplan's internal right-leg point, i.e. the
-    point as the user gave it (or the left toe tip).
-    """
-    mirror = mirror_vector(leg.patient.side)
-    if leg.foot_point_local is not None:
-        return np.asarray(leg.foot_point_local, dtype=float)
-    return leg.scaled.geometry.toe_tip * mirror
-
-
-class OsimEvaluator:
-    """Per-frame evaluation of the replica: state setting, inverse dynamics, muscle geometry.
-
-    Parameters
-    ----------
-    model : opensim.Model
-        A replica from :func:`build_osim_model` or read back from its ``.osim`` file.
-    foot_point : numpy.ndarray
-        (3,) point of the foot (foot frame, m) where an external force is applied.
-    """
-
-    def __init__(self, model: Any, foot_point: np.ndarray):
-        osim = _osim()
-        self.osim = osim
-        self.model = model
-        self.state = model.initSystem()
-        coord_set = model.getCoordinateSet()
-        self.coords = [coord_set.get(name) for name in DOF_NAMES]
-        forces = model.getForceSet()
-        self.actuators = [
-            osim.PathActuator.safeDownCast(forces.get(i)) for i in range(forces.getSize())
-        ]
-        for act in self.actuators:
-            act.setAppliesForce(self.state, False)  # pitfall 4: only gravity and F_ext act
-        self.solver = osim.InverseDynamicsSolver(model)
-        self.foot = model.getBodySet().get("foot")
-        self.foot_point = _vec3(foot_point)
-        self.mobility = self._mobility_of_coordinates()
-
-    def _mobility_of_coordinates(self) -> np.ndarray:
-        """(7,) index in the mobility vector ``u`` of each rehabplan DOF (pitfall 5)."""
-        index = []
-        for c in self.coords:
-            for other in self.coords:
-                other.setSpeedValue(self.state, 0.0)
-            c.setSpeedValue(self.state, 1.0)
-            u = np.array([self.state.getU().get(i) for i in range(self.state.getNU())])
-            (hit,) = np.flatnonzero(u == 1.0)
-            index.append(int(hit))
-        for c in self.coords:
-            c.setSpeedValue(self.state, 0.0)
-        return np.array(index)
-
-    def set_state(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
-        """Set coordinates (rad) and speeds (rad/s) of the 7 DOFs and realise velocities."""
-        for i, c in enumerate(self.coords):
-            c.setValue(self.state, float(q[i]), False)
-            c.setSpeedValue(self.state, 0.0 if qd is None else float(qd[i]))
-        self.model.realizeVelocity(self.state)
-
-    def inverse_dynamics(
-        self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, f_ext: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Generalised forces (7,) N·m in DOF order, with ``f_ext`` (3,) N at the foot point.
-
-        ``f_ext`` is expressed in the ground (pelvis) frame; it is applied as a body force on
-        the foot (force plus the moment of the force about the foot origin).
-        """
-        osim = self.osim
-        self.set_state(q, qd)
-        udot = osim.Vector(self.state.getNU(), 0.0)
-        for i, j in enumerate(self.mobility):
-            udot.set(int(j), float(qdd[i]))
-        tau = self.solver.solve(self.state, udot)  # gravity and M udot + C
-        tau = np.array([tau.get(int(j)) for j in self.mobility])
-        if f_ext is not None:
-            tau += self._external_force_part(np.asarray(f_ext, dtype=float))
-        return tau
-
-    def _external_force_part(self, f_ext: np.ndarray) -> np.ndarray:
-        """(7,) generalised forces, DOF order, that balance ``f_ext`` (N, ground) at the foot point.
-
-        The ``opensim`` bindings do not expose the system's applied-force vectors, so the force
-        enters by superposition: the residual with the force as an applied body force on the
-        foot minus the residual without it, both at zero udot (N·m).
-        """
-        osim = self.osim
-        nu, nb = self.state.getNU(), self.model.getBodySet().getSize() + 1  # + ground
-        zero_u, zero_mob = osim.Vector(nu, 0.0), osim.Vector(nu, 0.0)
-        none = osim.VectorOfSpatialVec(nb, osim.SpatialVec(osim.Vec3(0.0), osim.Vec3(0.0)))
-        body_forces = osim.VectorOfSpatialVec(nb, osim.SpatialVec(osim.Vec3(0.0), osim.Vec3(0.0)))
-        point = self.foot.findStationLocationInGround(self.state, self.foot_point)
-        origin = self.foot.getPositionInGround(self.state)
-        lever = np.array([point.get(i) - origin.get(i) for i in range(3)])
-        moment = np.cross(lever, f_ext)
-        body_forces.set(
-            int(self.foot.getMobilizedBodyIndex()), osim.SpatialVec(_vec3(moment), _vec3(f_ext))
-        )
-        with_force = self.solver.solve(self.state, zero_u, zero_mob, body_forces)
-        without = self.solver.solve(self.state, zero_u, zero_mob, none)
-        return np.array([with_force.get(int(j)) - without.get(int(j)) for j in self.mobility])
-
-    def lengths_and_moment_arms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Path lengths (27,) m and moment arms (7, 27) m (``computeMomentArm``) at ``q`` (rad)."""
-        self.set_state(q)
-        lengths = np.array([a.getLength(self.state) for a in self.actuators])
-        arms = np.array(
-            [[a.computeMomentArm(self.state, c) for a in self.actuators] for c in self.coords]
-        )
-        return lengths, arms

@@ -32,9 +32,9 @@
     certificate's summary.
 
 The program is the certified one: without ``rate_hz``/``base_pose`` the folder's
-``robot_program.csv`` is read back (its SHA-256 checked, :func:`~rehabplan.export.robot.read_robot_program`)
+``robot_program.csv`` is read back (its SHA-256 checked, :func:`~rehabplan.robot.program.read_robot_program`)
 and re-certified against the design; with either, the robot program is first certified anew
-at them (:func:`~rehabplan.export.robot.export_robot`, defaults 200 Hz and the default base
+at them (:func:`~rehabplan.robot.program.export_robot`, defaults 200 Hz and the default base
 pose) and written with the ROS files.  Every file is written all-or-nothing.  The joint states
 are the plan at the file's times, exactly as the certificate recomputes them; the knee shear is
 computed at those samples by the same functions as the certificate's.
@@ -56,9 +56,14 @@ import numpy as np
 
 from rehabplan import __version__
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.evaluate import Context
-from rehabplan.export.files import atomic_directory
-from rehabplan.export.robot import (
+from rehabplan.evaluation import Context
+from rehabplan.export.ros_cdr import HEADER, CdrBatch
+from rehabplan.export.ros_messages import definition
+from rehabplan.export.urdf import BASE, JOINT_NAMES, LegUrdf, build_urdf
+from rehabplan.io.files import atomic_directory
+from rehabplan.io.program_folder import PROGRAM_FILE, LoadedDesign
+from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.program import (
     CSV_FILE,
     DEFAULT_BASE_POSE,
     JSON_FILE,
@@ -68,12 +73,7 @@ from rehabplan.export.robot import (
     read_robot_program,
     recertify,
 )
-from rehabplan.export.ros_cdr import HEADER, CdrBatch
-from rehabplan.export.ros_messages import definition
-from rehabplan.export.urdf import BASE, JOINT_NAMES, LegUrdf, build_urdf
-from rehabplan.force_design import solve_muscles
-from rehabplan.program_io import PROGRAM_FILE, LoadedDesign
-from rehabplan.safety import Certificate, program_samples, require_safe
+from rehabplan.robot.safety import Certificate, program_samples, require_safe
 
 URDF_FILE = "leg.urdf"
 MCAP_FILE = "program.mcap"
@@ -398,7 +398,7 @@ def export_ros(
     Parameters
     ----------
     loaded : LoadedDesign
-        The design (:func:`rehabplan.program_io.load_design`).
+        The design (:func:`rehabplan.io.program_folder.load_design`).
     out_dir : str or Path, optional
         Destination folder; default the design's own folder.
     rate_hz : float, optional

@@ -32,9 +32,9 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from rehabplan.config import Sex, Side
-from rehabplan.export.robot import BasePose
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import DOF_NAMES
+from rehabplan.robot.program import BasePose
 
 KNEE_TRANSLATIONS = ("knee_translation_x", "knee_translation_y")
 """The prismatic joints of the moving knee centre (m)."""

@@ -52,7 +52,8 @@ from enum import Enum
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluate import Evaluation
+from rehabplan.evaluation import Evaluation
+from rehabplan.exercise.plan import effective_rom
 from rehabplan.model.leg import LegModel
 from rehabplan.online.kinematics import FootKinematics
 from rehabplan.online.path import (
@@ -66,7 +67,6 @@ from rehabplan.online.path import (
 )
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.shear import KneeShearModel, KneeTable, correct_force
-from rehabplan.plan import effective_rom
 from rehabplan.program import Program
 from rehabplan.settings import Settings
 from rehabplan.units import DEG

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rehabplan.export.files import atomic_directory
+from rehabplan.io.files import atomic_directory
 from rehabplan.online.corrector import State
 from rehabplan.online.patient_sim import SimulationLog
 from rehabplan.units import DEG

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehabplan.errors import ModelError
-from rehabplan.evaluate import Evaluation
+from rehabplan.evaluation import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
 from rehabplan.online.scenarios import Scenario

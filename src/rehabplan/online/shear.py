@@ -21,7 +21,7 @@ model instead:
   the one frame by the package's compiled kernel (:func:`rehabplan.muscles.kernel.solve_frame`,
   the dual Newton ascent of :func:`~rehabplan.muscles.distribute_forces`) warm-started from the
   previous step's multipliers (the problem is strictly convex, so its optimum is unique and
-  equals :func:`~rehabplan.force_design.solve_muscles`'s; the tests compare them).  The knee
+  equals :func:`~rehabplan.robot.force_design.solve_muscles`'s; the tests compare them).  The knee
   reaction is then that of :meth:`~rehabplan.model.leg.MotionAnalysis.knee_load`.
 
 The shear's slope with respect to the robot's force follows from the optimisation's sensitivity
@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.evaluate import Context, Evaluation
+from rehabplan.evaluation import Context, Evaluation
 from rehabplan.model.hill import (
     V_MAX,
     active_force_length,

@@ -25,7 +25,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from rehabplan.errors import ModelError
-from rehabplan.export.files import atomic_directory
+from rehabplan.io.files import atomic_directory
 from rehabplan.program import Program
 from rehabplan.report.animation import animation_html
 from rehabplan.report.figures import comparison_figure, fig2, fig3

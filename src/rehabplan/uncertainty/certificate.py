@@ -3,7 +3,7 @@
 The program's motion and robot force stay as certified (one cycle plus its boundary sample,
 the robot export's force at the export's default rate); only the patient changes.  Each sampled
 model (:mod:`rehabplan.uncertainty.sampling`) is certified by
-:func:`~rehabplan.safety.certify_samples`, every limit of the envelope at every sample.  Per
+:func:`~rehabplan.robot.safety.certify_samples`, every limit of the envelope at every sample.  Per
 limit the certificate reports the probability that a patient exceeds it, with its exact
 (Clopper–Pearson) 95 % confidence interval, and quantiles of its peak value.  A sampled model
 the static optimisation cannot balance (or that fails to evaluate) is an *unbalanced sample*:
@@ -23,11 +23,11 @@ import numpy as np
 from scipy.stats import beta, norm
 
 from rehabplan.errors import ConfigError, RehabPlanError
-from rehabplan.evaluate import Context
-from rehabplan.export.robot import program_force
+from rehabplan.evaluation import Context
+from rehabplan.io.program_folder import LoadedDesign
 from rehabplan.model.leg import LegModel
-from rehabplan.program_io import LoadedDesign
-from rehabplan.safety import (
+from rehabplan.robot.program import program_force
+from rehabplan.robot.safety import (
     Envelope,
     ProgramSamples,
     certify_samples,
@@ -313,7 +313,7 @@ DEFAULT_RATE_HZ = 200.0
 
 def design_program(loaded: LoadedDesign, rate_hz: float = DEFAULT_RATE_HZ) -> Program:
     """One cycle (and its boundary sample) of a design's robot program at ``rate_hz``, with
-    the robot export's force (:func:`~rehabplan.export.robot.program_force`)."""
+    the robot export's force (:func:`~rehabplan.robot.program.program_force`)."""
     context = Context.build(loaded.model, loaded.settings)
     t = sample_times(loaded.plan.period, rate_hz, 1)
     samples = program_samples(loaded.plan, context, t, program_force(loaded, context, t))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rehabplan.export.files import atomic_directory, write_json
+from rehabplan.io.files import atomic_directory, write_json
 from rehabplan.uncertainty.certificate import SHEAR, UncertaintyCertificate
 
 JSON_FILE = "certificate_uncertainty.json"

@@ -38,8 +38,8 @@ import numpy as np
 from rehabplan.errors import ConfigError
 from rehabplan.model.leg import KneeLoad, MotionAnalysis
 from rehabplan.muscles import ForceDistribution, distribute_forces
+from rehabplan.muscles.recruitment import raise_lower_bounds
 from rehabplan.muscles.reserves import Reserves
-from rehabplan.recruitment import raise_lower_bounds
 
 
 class Method(IntEnum):
@@ -72,7 +72,7 @@ class MuscleModel:
         :func:`~rehabplan.muscles.distribute_forces`).
     min_activation : numpy.ndarray or None
         (M,) activation floor of each actuator, which raises its lower force bound
-        (:mod:`rehabplan.recruitment`); ``None`` for the paper's criterion.
+        (:mod:`rehabplan.muscles.recruitment`); ``None`` for the paper's criterion.
     """
 
     pcsa: np.ndarray

@@ -5,7 +5,7 @@ The CSV holds one row per sample, ``t_k = k / rate_hz`` over whole cycles plus t
 boundary ``t = cycles · T`` (whose state repeats the first row's; a robot that repeats the
 program plays every row but the last, then starts over): the foot point's position and
 velocity (``v = J(q) q̇``) and the force the robot applies to the foot, all in the robot
-base frame.  The certificate (:mod:`rehabplan.safety`) is computed from the file as written:
+base frame.  The certificate (:mod:`rehabplan.robot.safety`) is computed from the file as written:
 the CSV is read back, its forces and times drive the recomputation, and its foot track must
 match the model's at the certified joint states.  If any limit fails, :class:`SafetyError`
 is raised and no program file is left behind.
@@ -39,11 +39,11 @@ import numpy as np
 
 from rehabplan import __version__
 from rehabplan.errors import ConfigError, SafetyError
-from rehabplan.evaluate import Context
-from rehabplan.export.files import atomic_directory, write_csv, write_json
-from rehabplan.force_design import design_force, solve_muscles
-from rehabplan.program_io import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
-from rehabplan.safety import (
+from rehabplan.evaluation import Context
+from rehabplan.io.files import atomic_directory, write_csv, write_json
+from rehabplan.io.program_folder import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
+from rehabplan.robot.force_design import design_force, solve_muscles
+from rehabplan.robot.safety import (
     Certificate,
     ContinuityLimits,
     Envelope,
@@ -241,7 +241,7 @@ means the design itself is wrong, and the certificate refuses the program."""
 def program_force(loaded: LoadedDesign, context: Context, t: np.ndarray) -> np.ndarray:
     """(n, 3) robot force (N, pelvis frame) at the program's sample times ``t`` (s).
 
-    The design's force interpolated there (:class:`~rehabplan.safety.ForceProfile`).  Where the
+    The design's force interpolated there (:class:`~rehabplan.robot.safety.ForceProfile`).  Where the
     muscles redistribute between two design samples, a blend of two admissible forces can
     exceed the knee-shear limit by a few newtons; at such a sample (excess at most
     :data:`EXPORT_CORRECTION_N`) the design's own force correction is run with no margin, which
@@ -327,7 +327,7 @@ def _metadata(
     return {
         "schema_version": SCHEMA_VERSION,
         "rehabplan_version": __version__,
-        "description": "Foot position, velocity and robot force of a designed exercise, sampled for the robot (see rehabplan.export.robot)",
+        "description": "Foot position, velocity and robot force of a designed exercise, sampled for the robot (see rehabplan.robot.program)",
         "columns": list(COLUMNS),
         "units": UNITS,
         "frames": {"pelvis": PELVIS_FRAME, "base": base.to_dict(), "columns_expressed_in": "base"},
@@ -366,7 +366,7 @@ def export_robot(
     Parameters
     ----------
     loaded : LoadedDesign
-        The design (:func:`rehabplan.program_io.load_design`).
+        The design (:func:`rehabplan.io.program_folder.load_design`).
     out_dir : str or Path, optional
         Destination folder; default the design's own folder.
     rate_hz : float

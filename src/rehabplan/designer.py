@@ -27,9 +27,9 @@ import numpy as np
 
 from rehabplan.config import Patient
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
-from rehabplan.evaluate import Context, Evaluation, evaluate_conventional, evaluate_plans
+from rehabplan.evaluation import Context, Evaluation, evaluate_conventional, evaluate_plans
+from rehabplan.exercise.plan import Plan, PlanSpace, plan_space
 from rehabplan.model.leg import LegModel, build_model
-from rehabplan.plan import Plan, PlanSpace, plan_space
 from rehabplan.program import Program
 from rehabplan.search import (
     CMAES,

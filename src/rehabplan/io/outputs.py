@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rehabplan.export.files import replaced_directory, write_csv, write_design, write_json
+from rehabplan.io.files import replaced_directory, write_csv, write_design, write_json
 from rehabplan.model.leg import LegModel
 from rehabplan.program import Program
 from rehabplan.units import DEG

@@ -9,7 +9,7 @@ sample the certificate recomputes, with the model, what the design computed on i
 - the robot's force from the designed force profile, interpolated periodically by a shape-
   preserving (monotone, C¹) piecewise cubic (:class:`ForceProfile`);
 - inverse dynamics, the muscle forces (the same static optimisation and
-  :class:`~rehabplan.force_design.MuscleModel` as the design) and the knee load.
+  :class:`~rehabplan.robot.force_design.MuscleModel` as the design) and the knee load.
 
 It then checks every limit of the :class:`Envelope`: knee shear, robot force, muscle balance
 (and the reserve torques), each DOF's range of motion and speed, and continuity.  Continuity
@@ -39,17 +39,17 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from rehabplan.errors import ConfigError, ModelError, SafetyError
-from rehabplan.evaluate import Context, Evaluation
-from rehabplan.force_design import solve_muscles
+from rehabplan.evaluation import Context, Evaluation
+from rehabplan.exercise.plan import Plan, effective_rom
+from rehabplan.exercise.trajectory import QuinticCycle, quintic_cycle
 from rehabplan.model.leg import LegModel
-from rehabplan.plan import Plan, effective_rom
+from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import Settings
-from rehabplan.trajectory import QuinticCycle, quintic_cycle
 from rehabplan.units import DEG
 
 RESIDUAL_TOLERANCE_N_M = 1e-6
 """Largest torque (norm over DOFs, N·m) the muscles may leave unbalanced: rounding level, the
-threshold :mod:`rehabplan.evaluate` uses for its ``muscle_torque_residual_N_m`` margin."""
+threshold :mod:`rehabplan.evaluation` uses for its ``muscle_torque_residual_N_m`` margin."""
 FILE_POSITION_TOLERANCE_M = 1e-6
 """Largest distance between a program file's foot position and the model's at the certified
 joint angles (m); the file's 9 significant digits give about 1e-9 m."""
@@ -101,7 +101,7 @@ class Envelope:
     dof_names : tuple[str, ...]
         The 7 DOFs.
     rom_rad : numpy.ndarray
-        (7, 2) allowed range of each DOF (rad): :func:`~rehabplan.plan.effective_rom`.
+        (7, 2) allowed range of each DOF (rad): :func:`~rehabplan.exercise.plan.effective_rom`.
     max_speed_rad_s : float
         Bound on |joint velocity| (rad/s).
     knee_shear_N : float
@@ -179,7 +179,7 @@ class ForceProfile:
     between them, so the force left the range the design had checked.  Even without overshoot
     the knee shear between two samples is not bounded by theirs (the muscles redistribute), so
     the certificate recomputes the knee load at every program sample, and the export corrects
-    small excesses (:func:`rehabplan.export.robot.program_force`).
+    small excesses (:func:`rehabplan.robot.program.program_force`).
 
     Attributes
     ----------

@@ -1,4 +1,4 @@
-"""The files of a cohort run: the patients table, each member's folder record, ``cohort.csv``.
+"""The patients table of a cohort run (``rehabplan cohort patients.csv``) and its validation.
 
 Patients table
 --------------
@@ -26,37 +26,21 @@ Optional per-patient overrides of the run's settings (an empty cell keeps the ru
 Any other column is an error of the whole file (a misspelt override must not be ignored).
 Rows are validated one by one: a bad row becomes an :class:`InvalidRow` naming its line
 (the header is line 1) and its field, and the other rows go on.
-
-Member folders
---------------
-``DIR/<id>/`` holds the files of ``rehabplan design --out DIR/<id>`` and, written last,
-``cohort_member.json``: the member's key (patient, settings, seed, optimizer, package version,
-model-file hash), its status, wall time and the SHA-256 of every file.  A folder is complete
-when that record parses, its key equals the one asked for and every file it lists is present
-with its hash; :func:`commit_member` places a folder by one directory rename, so a folder is
-either complete or left from an earlier run (and then redone).  An infeasible member's folder
-holds only the record, so that a rerun does not search again.
 """
 
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
-import os
 import re
-import shutil
-import uuid
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, fields
-from enum import Enum
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rehabplan import __version__
 from rehabplan.config import Patient
 from rehabplan.errors import ConfigError
-from rehabplan.model.schema import DOF_NAMES, model_file_bytes
+from rehabplan.io.cohort_table import COHORT_CSV, SUMMARY_FIGURE
+from rehabplan.model.schema import DOF_NAMES
 from rehabplan.settings import Settings, settings_from_dict
 
 REQUIRED_COLUMNS = ("id", "height_m", "mass_kg", "sex", "side")
@@ -74,24 +58,8 @@ ROM_OVERRIDES = {
 }
 """Override column → (DOF of ``limits.rom_deg``, 0 for the lower end or 1 for the upper)."""
 
-COHORT_CSV = "cohort.csv"
-SUMMARY_FIGURE = "cohort_summary.png"
-MEMBER_RECORD = "cohort_member.json"
-STAGING = ".partial"
-"""Folder of ``DIR`` in which member folders are assembled before their rename."""
-
-RECORD_VERSION = 1
 _ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 _RESERVED = {COHORT_CSV, SUMMARY_FIGURE}
-
-
-class Status(str, Enum):
-    """Outcome of one cohort member."""
-
-    OK = "ok"
-    INFEASIBLE = "infeasible"
-    INVALID = "invalid"
-    ERROR = "error"
 
 
 @dataclass(frozen=True)
@@ -293,243 +261,3 @@ def read_patients(path: str | Path, settings: Settings) -> CohortTable:
     if not members and not invalid:
         raise ConfigError(f"{path}: no patient rows below the header")
     return CohortTable(tuple(members), tuple(invalid))
-
-
-def member_key(patient: Patient, settings: Settings, seed: int, optimizer: str) -> dict[str, Any]:
-    """What identifies a member's result: its inputs, the package version and the model file."""
-    return json.loads(
-        json.dumps(
-            {
-                "patient": patient.to_dict(),
-                "settings": settings.to_dict(),
-                "seed": seed,
-                "optimizer": optimizer,
-                "rehabplan_version": __version__,
-                "model_file_sha256": hashlib.sha256(model_file_bytes()).hexdigest(),
-            }
-        )
-    )
-
-
-@dataclass(frozen=True)
-class MemberRecord:
-    """The finished outcome of a member, as kept in its folder.
-
-    ``comparison`` is the content of ``comparison.json`` (designed and conventional figures);
-    empty for an infeasible member.
-    """
-
-    status: Status
-    error: str
-    wall_time_s: float
-    comparison: Mapping[str, Mapping[str, float]]
-
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def read_member(folder: Path, key: Mapping[str, Any], *, figures: bool) -> MemberRecord | None:
-    """The record of a complete member folder made from ``key``, or ``None`` to redo it.
-
-    Parameters
-    ----------
-    folder : Path
-        ``DIR/<id>``.
-    key : mapping
-        :func:`member_key` of the member as asked for now.
-    figures : bool
-        Whether the run wants the figures and report; a folder written without them is then
-        incomplete.
-    """
-    try:
-        record = json.loads((folder / MEMBER_RECORD).read_text(encoding="utf-8"))
-        status = Status(record["status"])
-        if (
-            record["version"] != RECORD_VERSION
-            or record["key"] != key
-            or (figures and status is Status.OK and not record["figures"])
-        ):
-            return None
-        for name, digest in record["files"].items():
-            if _sha256((folder / name).read_bytes()) != digest:
-                return None
-        comparison = (
-            json.loads((folder / "comparison.json").read_text(encoding="utf-8"))
-            if status is Status.OK
-            else {}
-        )
-        return MemberRecord(status, record["error"], float(record["wall_time_s"]), comparison)
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return None
-
-
-def _new_folder(parent: Path, stem: str) -> Path:
-    """A new, uniquely named folder (with the permissions the umask gives, unlike mkdtemp's 0700)."""
-    folder = parent / f"{stem}-{uuid.uuid4().hex}"
-    folder.mkdir()
-    return folder
-
-
-def commit_member(
-    out: Path,
-    member_id: str,
-    files: Mapping[str, bytes],
-    *,
-    key: Mapping[str, Any],
-    status: Status,
-    error: str,
-    wall_time_s: float,
-    figures: bool,
-) -> Path:
-    """Place a finished member's folder ``out/<member_id>`` in one rename.
-
-    The files and then the record are written into a fresh folder under ``out/.partial``;
-    an older folder of the same member is moved aside and deleted only after the new one is
-    in place.
-
-    Parameters
-    ----------
-    out : Path
-        The cohort's output folder.
-    member_id : str
-        The member's id (its folder name).
-    files : mapping of str to bytes
-        The design's files by name (empty for an infeasible member).
-    key : mapping
-        :func:`member_key` of the member.
-    status : Status
-        ``OK`` or ``INFEASIBLE``.
-    error : str
-        Why it is infeasible (empty when ok).
-    wall_time_s : float
-        Time the worker took (s).
-    figures : bool
-        Whether ``files`` include the figures and report.
-
-    Returns
-    -------
-    Path
-        ``out/<member_id>``.
-    """
-    staging = out / STAGING
-    staging.mkdir(parents=True, exist_ok=True)
-    fresh = _new_folder(staging, member_id)
-    for name, data in files.items():
-        (fresh / name).write_bytes(data)
-    record = {
-        "version": RECORD_VERSION,
-        "id": member_id,
-        "status": status.value,
-        "error": error,
-        "key": dict(key),
-        "figures": figures,
-        "wall_time_s": wall_time_s,
-        "files": {name: _sha256(data) for name, data in sorted(files.items())},
-    }
-    (fresh / MEMBER_RECORD).write_text(
-        json.dumps(record, indent=2, sort_keys=True) + "\n", encoding="utf-8"
-    )
-    target = out / member_id
-    old = None
-    if target.exists():
-        old = _new_folder(staging, f"{member_id}-old")
-        os.replace(target, old / member_id)
-    os.replace(fresh, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    return target
-
-
-@dataclass(frozen=True)
-class CohortRow:
-    """One line of ``cohort.csv`` (numbers are ``None`` where they do not apply)."""
-
-    id: str
-    line: int
-    status: Status
-    error: str = ""
-    seed: int | None = None
-    height_m: float | None = None
-    mass_kg: float | None = None
-    sex: str = ""
-    side: str = ""
-    knee_shear_limit_N: float | None = None
-    eta_designed: float | None = None
-    eta_conventional: float | None = None
-    peak_knee_shear_designed_N: float | None = None
-    peak_knee_shear_conventional_N: float | None = None
-    E_designed: float | None = None
-    E_conventional: float | None = None
-    wall_time_s: float | None = None
-
-
-COHORT_COLUMNS = tuple(f.name for f in fields(CohortRow))
-"""Columns of ``cohort.csv``, in order."""
-
-
-def member_row(
-    member: Member,
-    seed: int,
-    status: Status,
-    error: str,
-    wall_time_s: float | None,
-    comparison: Mapping[str, Mapping[str, float]],
-) -> CohortRow:
-    """The ``cohort.csv`` row of a valid member; ``comparison`` as in ``comparison.json``."""
-    figures: dict[str, float] = {}
-    if comparison:
-        d, c = comparison["designed"], comparison["conventional"]
-        figures = {
-            "eta_designed": d["eta"],
-            "eta_conventional": c["eta"],
-            "peak_knee_shear_designed_N": d["peak_knee_shear_N"],
-            "peak_knee_shear_conventional_N": c["peak_knee_shear_N"],
-            "E_designed": d["E"],
-            "E_conventional": c["E"],
-        }
-    p = member.patient
-    return CohortRow(
-        id=member.id,
-        line=member.line,
-        status=status,
-        error=error,
-        seed=seed,
-        height_m=p.height_m,
-        mass_kg=p.mass_kg,
-        sex=p.sex.value,
-        side=p.side.value,
-        knee_shear_limit_N=member.settings.limits.knee_shear_N,
-        wall_time_s=wall_time_s,
-        **figures,
-    )
-
-
-def invalid_row(row: InvalidRow) -> CohortRow:
-    """The ``cohort.csv`` row of an invalid table row."""
-    return CohortRow(id=row.id, line=row.line, status=Status.INVALID, error=row.describe())
-
-
-def _cell(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, Status):
-        return value.value
-    if isinstance(value, float):
-        return f"{value:.9g}"
-    return str(value)
-
-
-def write_cohort_csv(path: Path, rows: Iterable[CohortRow]) -> None:
-    """Write ``cohort.csv`` (rows by input line) through a temporary file and one rename."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}-{uuid.uuid4().hex}")
-    try:
-        with tmp.open("x", encoding="utf-8", newline="") as handle:
-            writer = csv.writer(handle, lineterminator="\n")
-            writer.writerow(COHORT_COLUMNS)
-            for row in sorted(rows, key=lambda r: r.line):
-                writer.writerow([_cell(getattr(row, name)) for name in COHORT_COLUMNS])
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)

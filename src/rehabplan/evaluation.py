@@ -15,15 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
-from rehabplan.force_design import (
-    ForceDesign,
-    MuscleModel,
-    design_force,
-    force_direction,
-    solve_muscles,
-    torque_capacity_excess,
-)
-from rehabplan.indices import (
+from rehabplan.exercise.indices import (
     cycles_per_session,
     energy_efficiency,
     force_integral,
@@ -32,11 +24,8 @@ from rehabplan.indices import (
     smooth_pieces_rule,
     torque_rate_index,
 )
-from rehabplan.model.leg import KneeLoad, LegModel
-from rehabplan.plan import Plan, effective_rom
-from rehabplan.recruitment import activation_floors
-from rehabplan.settings import Settings
-from rehabplan.trajectory import (
+from rehabplan.exercise.plan import Plan, effective_rom
+from rehabplan.exercise.trajectory import (
     CycleLimits,
     JointLimit,
     QuinticCycle,
@@ -46,6 +35,17 @@ from rehabplan.trajectory import (
     straight_leg_raise,
     uniform_grid,
 )
+from rehabplan.model.leg import KneeLoad, LegModel
+from rehabplan.muscles.recruitment import activation_floors
+from rehabplan.robot.force_design import (
+    ForceDesign,
+    MuscleModel,
+    design_force,
+    force_direction,
+    solve_muscles,
+    torque_capacity_excess,
+)
+from rehabplan.settings import Settings
 from rehabplan.units import DEG
 
 ANGLE_SCALE_RAD = 1.0
@@ -155,7 +155,7 @@ class Context:
         """Check the settings against the model and derive the fixed inputs.
 
         ``least_squares=False`` (for searches) stops the static optimisation of a frame at the
-        proof that it is infeasible (:class:`~rehabplan.force_design.MuscleModel`): a plan's
+        proof that it is infeasible (:class:`~rehabplan.robot.force_design.MuscleModel`): a plan's
         feasibility is unchanged, the residual of an infeasible one is then an upper bound."""
         rom = effective_rom(model, settings)
         posture = np.array(settings.exercise.posture_rad())
@@ -232,7 +232,7 @@ def torque_rate_indices(cycle: QuinticCycle, force: np.ndarray, context: Context
     the inverse dynamics of the analytic path, whose rate is taken by a central difference in
     time (half-width :data:`_STEP_SHARE` of the period, and below the distance to the nearest
     knot, so it stays on one polynomial piece), integrated by Gauss-Legendre on the smooth
-    pieces (:func:`~rehabplan.indices.smooth_pieces_rule`).  The nodes are doubled until two
+    pieces (:func:`~rehabplan.exercise.indices.smooth_pieces_rule`).  The nodes are doubled until two
     rules agree within the tolerance, so the value does not depend on a sampling grid.
 
     Parameters

@@ -1,9 +1,9 @@
 """Programs for many patients on Dask (``rehabplan cohort patients.csv --out DIR``).
 
-Every row of the patients table (format: :mod:`rehabplan.cohort_io`) is validated first; each
+Every row of the patients table (format: :mod:`rehabplan.io.cohort_patients`) is validated first; each
 valid patient is then designed as one Dask task, on a :class:`dask.distributed.LocalCluster`
 of worker processes by default or on an existing scheduler.  A task designs the patient with
-:func:`rehabplan.design.design` and renders the files of ``rehabplan design`` in memory; the
+:func:`rehabplan.designer.design` and renders the files of ``rehabplan design`` in memory; the
 client places each patient's folder ``DIR/<id>/`` in one rename as soon as its task finishes
 (so workers need no shared file system, and a worker that dies loses only the patient it was
 designing), then rewrites ``cohort.csv``.  At the end ``cohort.csv`` is rebuilt from the
@@ -15,7 +15,7 @@ patient and settings writes the same ``program.json`` byte for byte, whether the
 alone, in a cohort, locally or on a cluster.  ``cohort.csv`` lists every member's seed.
 
 Resuming: a rerun with the same table, settings, base seed and optimizer skips every patient
-whose folder is complete (see :func:`rehabplan.cohort_io.read_member`) and redoes the rest;
+whose folder is complete (see :func:`rehabplan.io.cohort_members.read_member`) and redoes the rest;
 infeasible patients are kept as found, errors are retried.
 """
 
@@ -40,25 +40,21 @@ from typing import TYPE_CHECKING
 import numpy as np
 from rich.markup import escape
 
-from rehabplan.cohort_io import (
+from rehabplan.config import Patient
+from rehabplan.designer import Optimizer, design
+from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError
+from rehabplan.io.cohort_members import STAGING, commit_member, member_key, read_member
+from rehabplan.io.cohort_patients import CohortTable, read_patients
+from rehabplan.io.cohort_table import (
     COHORT_CSV,
-    STAGING,
     SUMMARY_FIGURE,
     CohortRow,
-    CohortTable,
     Status,
-    commit_member,
     invalid_row,
-    member_key,
     member_row,
-    read_member,
-    read_patients,
     write_cohort_csv,
 )
-from rehabplan.config import Patient
-from rehabplan.design import Optimizer, design
-from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError
-from rehabplan.outputs import write_program_outputs
+from rehabplan.io.outputs import write_program_outputs
 from rehabplan.settings import Settings
 
 if TYPE_CHECKING:
@@ -188,7 +184,7 @@ MALLOC_TRIM_THRESHOLD = 2**30
 
 
 @contextmanager
-def _client(scheduler: str | None, workers: int) -> Iterator[Client]:
+def dask_client(scheduler: str | None, workers: int) -> Iterator[Client]:
     """A client of ``scheduler``, or of a new local cluster of ``workers`` processes."""
     try:
         from distributed import Client, LocalCluster
@@ -463,7 +459,7 @@ def run_cohort(
     Parameters
     ----------
     patients : str or Path
-        The patients table (see :mod:`rehabplan.cohort_io`).
+        The patients table (see :mod:`rehabplan.io.cohort_patients`).
     out : str or Path
         Output folder: ``<id>/`` per patient, ``cohort.csv``, ``cohort_summary.png``.
     settings : Settings, optional
@@ -518,7 +514,7 @@ def run_cohort(
     todo = ledger.unfinished()
     interrupted = False
     try:
-        with _client(scheduler, workers) if todo else nullcontext() as client:
+        with dask_client(scheduler, workers) if todo else nullcontext() as client:
             ledger.start()
             if client is not None:
                 with _Progress(console, len(specs), len(specs) - len(todo)) as progress:

@@ -21,9 +21,9 @@ from typing import Any
 from rehabplan import __version__
 from rehabplan.config import Patient
 from rehabplan.errors import ConfigError
-from rehabplan.evaluate import Evaluation, Rejection, evaluate_conventional, evaluate_plans
+from rehabplan.evaluation import Evaluation, Rejection, evaluate_conventional, evaluate_plans
+from rehabplan.exercise.plan import Plan, plan_space
 from rehabplan.model.leg import LegModel, build_model
-from rehabplan.plan import Plan, plan_space
 from rehabplan.program import SCHEMA_VERSION, Program
 from rehabplan.search import SearchResult
 from rehabplan.settings import Settings, settings_from_dict

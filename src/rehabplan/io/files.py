@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from rehabplan.errors import ConfigError, ModelError
+from rehabplan.io.program_folder import FILES_SHA256, sha256_file
 from rehabplan.program import Program
-from rehabplan.program_io import FILES_SHA256, sha256_file
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
@@ -179,7 +179,7 @@ def write_design(program: Program, out: Path, extra: Callable[[Path], None] | No
     """Write ``program.json``, ``comparison.json`` and the CSV tables; they replace ``out`` whole.
 
     ``program.json`` records the SHA-256 of every other data file (``files_sha256``), which
-    :func:`rehabplan.program_io.load_design` verifies.  ``extra`` may add more files (figures,
+    :func:`rehabplan.io.program_folder.load_design` verifies.  ``extra`` may add more files (figures,
     report) into the same all-or-nothing folder.
     """
     with replaced_directory(out) as tmp:
