@@ -72,10 +72,12 @@ def test_python_examples_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
     api, online = _blocks("python")
     namespace: dict[str, object] = {}
     exec(compile(api, "README.md (Python API)", "exec"), namespace)
-    res, sol = namespace["res"], namespace["sol"]
+    res, ev, program = namespace["res"], namespace["ev"], namespace["program"]
     assert not res.feasible.any()  # the README says so: the ankle needs its reserves
-    assert sol.feasible.all() and np.abs(sol.reserve_torque[:, [5, 6]]).max() > 0.0
-    program = namespace["program"]
+    assert ev.muscle_feasible.all() and np.abs(ev.reserve_torque[:, [5, 6]]).max() > 0.0
+    # rp.evaluate of the designed plan is the program's own evaluation (a deterministic pass)
+    np.testing.assert_allclose(ev.muscle_forces, program.designed.muscle_forces, atol=1e-6)
+    assert ev.margins == pytest.approx(program.designed.margins, rel=1e-6, abs=1e-6)
     comparison = program.comparison()
     assert comparison["designed"]["peak_knee_shear_N"] <= 25.0 + 1e-9
     write_program_outputs(program, tmp_path / "demo-output", figures=False)
