@@ -236,15 +236,32 @@ class KneeSettings(Record):
     compression_axis: CompressionAxis = CompressionAxis.LONG_AXIS
 
 
-class GASettings(Record):
-    """The paper's genetic algorithm (section V.A)."""
+GA_RANGES: dict[str, tuple[float, float]] = {
+    "population_size": (4, 10_000),
+    "crossover_fraction": (0.0, 1.0),
+    "mutation_rate": (0.0, 0.5),
+    "selection_threshold": (0.0, 1.0),
+    "bits_per_parameter": (2, 20),
+}
+"""Closed range of each setting of the genetic algorithm: the one table both
+:class:`GASettings` and :class:`~rehabplan.search.ga.GeneticAlgorithm` check."""
 
-    population_size: int = Field(100, ge=4, le=10000)
-    crossover_fraction: Finite = Field(0.25, ge=0.0, le=1.0)
-    mutation_rate: Finite = Field(0.01, ge=0.0, le=0.5)
-    selection_threshold: Finite = Field(0.05, gt=0.0, lt=1.0)
+
+def _ga_field(name: str, default: float) -> Any:
+    low, high = GA_RANGES[name]
+    return Field(default, ge=low, le=high)
+
+
+class GASettings(Record):
+    """The paper's genetic algorithm (section V.A): the one place of its values, which are
+    also the defaults of :class:`~rehabplan.search.ga.GeneticAlgorithm`."""
+
+    population_size: int = _ga_field("population_size", 100)
+    crossover_fraction: Finite = _ga_field("crossover_fraction", 0.25)
+    mutation_rate: Finite = _ga_field("mutation_rate", 0.01)
+    selection_threshold: Finite = _ga_field("selection_threshold", 0.05)
     stall_generations: int = Field(5, ge=1, le=1000)
-    bits_per_parameter: int = Field(7, ge=2, le=20)
+    bits_per_parameter: int = _ga_field("bits_per_parameter", 7)
     max_generations: int = Field(200, ge=1, le=100000)
 
 

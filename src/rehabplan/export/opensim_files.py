@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rehabplan.export.osim_model import BODY_NAMES, Actuators, write_osim
-from rehabplan.export.osim_model import opensim_api
+from rehabplan.export.osim_model import BODY_NAMES, Actuators, opensim_api, write_osim
 from rehabplan.io.files import atomic_directory
 from rehabplan.io.program_folder import LoadedDesign
 from rehabplan.model.schema import DOF_NAMES

@@ -60,8 +60,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rehabplan.errors import ConfigError
-from rehabplan.search.coding import MAX_BITS, BinaryCoding, Coding
+from rehabplan.search.coding import BinaryCoding, Coding
 from rehabplan.search.problem import Evaluated, FloatArray, IntArray, ParameterSpace, deb_order
+from rehabplan.settings import GA_RANGES, GASettings
 
 
 def mating_pool(fitness: FloatArray, violation: FloatArray, threshold: float) -> IntArray:
@@ -92,60 +93,64 @@ def mating_pool(fitness: FloatArray, violation: FloatArray, threshold: float) ->
     return np.flatnonzero(violation <= (1.0 + threshold) * least)
 
 
-def _check_int(name: str, value: object, low: int, high: int) -> None:
+def _check_int(name: str, value: object, low: float, high: float) -> None:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(f"{name} must be an integer, got {value!r}")
     if not low <= value <= high:
-        raise ConfigError(f"{name} must be in {low}..{high}, got {value}")
+        raise ConfigError(f"{name} must be in {low:g}..{high:g}, got {value}")
 
 
-def _check_fraction(name: str, value: object, high: float = 1.0) -> None:
+def _check_number(name: str, value: object, low: float, high: float) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{name} must be a number, got {value!r}")
-    if not 0.0 <= value <= high:
-        raise ConfigError(f"{name} must be in [0, {high}], got {value}")
+    if not low <= value <= high:
+        raise ConfigError(f"{name} must be in [{low:g}, {high:g}], got {value}")
+
+
+_PAPER = GASettings()
 
 
 @dataclass(frozen=True)
 class GeneticAlgorithm:
     """Settings of the paper's binary-coded GA; defaults are the paper's values.
 
+    The defaults are the paper's values and the ranges those of the settings file, both from
+    :class:`rehabplan.settings.GASettings` (ranges: :data:`rehabplan.settings.GA_RANGES`).
+
     Parameters
     ----------
     population_size : int
-        Plans per generation P, >= 2 (paper: 100).
+        Plans per generation P, 4 to 10,000 (paper: 100).
     crossover_fraction : float
         Share of the non-elite children made by crossover, in [0, 1] (paper: 0.25).
     mutation_rate : float
-        Probability of flipping each bit of a mutation child, in [0, 1] (paper: 0.01).
+        Probability of flipping each bit of a mutation child, in [0, 0.5] (paper: 0.01).
     selection_threshold : float
         Mating pool = plans within this fraction of |best| below the best, in [0, 1]
         (paper: 0.05).
     elite_count : int
         Best plans copied unchanged, 0 to P - 1 (default 1).
     bits_per_parameter : int
-        Bits coding each parameter, 1 to 30 (paper: 7).
+        Bits coding each parameter, 2 to 20 (paper: 7).
     coding : Coding
         Gray (default) or plain binary coding of the levels.
 
     See the module docstring for exactly how each setting is read.
     """
 
-    population_size: int = 100
-    crossover_fraction: float = 0.25
-    mutation_rate: float = 0.01
-    selection_threshold: float = 0.05
+    population_size: int = _PAPER.population_size
+    crossover_fraction: float = _PAPER.crossover_fraction
+    mutation_rate: float = _PAPER.mutation_rate
+    selection_threshold: float = _PAPER.selection_threshold
     elite_count: int = 1
-    bits_per_parameter: int = 7
+    bits_per_parameter: int = _PAPER.bits_per_parameter
     coding: Coding = Coding.GRAY
 
     def __post_init__(self) -> None:
-        _check_int("population_size", self.population_size, 2, 10**7)
-        _check_fraction("crossover_fraction", self.crossover_fraction)
-        _check_fraction("mutation_rate", self.mutation_rate)
-        _check_fraction("selection_threshold", self.selection_threshold)
+        for name, (low, high) in GA_RANGES.items():
+            check = _check_int if isinstance(getattr(_PAPER, name), int) else _check_number
+            check(name, getattr(self, name), low, high)
         _check_int("elite_count", self.elite_count, 0, self.population_size - 1)
-        _check_int("bits_per_parameter", self.bits_per_parameter, 1, MAX_BITS)
         if not isinstance(self.coding, Coding):
             raise ConfigError(f"coding must be a Coding member, got {self.coding!r}")
 

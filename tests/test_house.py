@@ -1,0 +1,84 @@
+"""The house: the top-level API, the order of the pipeline in the imports, and one table of
+the genetic algorithm's settings."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+import rehabplan as rp
+from rehabplan.errors import ConfigError
+from rehabplan.search.ga import GeneticAlgorithm
+from rehabplan.settings import GA_RANGES, GASettings, settings_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "rehabplan"
+
+API = ("Patient", "build_model", "Settings", "design", "Program", "load_design")
+API += ("distribute_forces", "evaluate")
+
+EARLY = ("model", "muscles", "exercise", "search")
+"""Stages that come before the evaluation: they may not import a later stage."""
+LATER = ("evaluation", "designer", "program", "robot", "io", "export", "report", "online")
+LATER += ("cohort", "app", "uncertainty", "cli")
+
+
+def _imports(path: Path) -> list[ast.ImportFrom]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
+
+
+def test_the_public_api_is_at_the_top_level() -> None:
+    assert set(API) <= set(rp.__all__)
+    for name in rp.__all__:
+        assert getattr(rp, name) is not None, name
+    from rehabplan.designer import design
+    from rehabplan.evaluation import evaluate
+
+    assert rp.design is design and rp.evaluate is evaluate
+    with pytest.raises(AttributeError, match="no attribute 'desing'"):
+        _ = rp.desing  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("stage", EARLY)
+def test_an_early_stage_imports_no_later_stage(stage: str) -> None:
+    for path in sorted((SRC / stage).rglob("*.py")):
+        for node in _imports(path):
+            parts = node.module.split(".") if node.module else []
+            if parts[0] == "rehabplan" and len(parts) > 1:
+                assert parts[1] not in LATER, f"{path.relative_to(ROOT)} imports {node.module}"
+
+
+def test_no_private_name_is_imported_across_modules() -> None:
+    files = [*SRC.rglob("*.py"), *(ROOT / "scripts").glob("*.py")]
+    files += list((ROOT / "benchmarks").glob("*.py"))
+    for path in files:
+        for node in _imports(path):
+            if node.module and node.module.startswith("rehabplan"):
+                private = [a.name for a in node.names if a.name.startswith("_")]
+                assert private in ([], ["__version__"]), f"{path.relative_to(ROOT)}: {private}"
+
+
+def test_the_ga_record_and_the_settings_share_defaults() -> None:
+    settings, algorithm = GASettings(), GeneticAlgorithm()
+    for name in GA_RANGES:
+        assert getattr(algorithm, name) == getattr(settings, name), name
+    assert (algorithm.population_size, algorithm.bits_per_parameter) == (100, 7)  # paper V.A
+
+
+@pytest.mark.parametrize("name", sorted(GA_RANGES))
+def test_the_ga_record_and_the_settings_accept_the_same_range(name: str) -> None:
+    low, high = GA_RANGES[name]
+    step = 1 if isinstance(getattr(GASettings(), name), int) else 1e-9
+    for value in (low, high):
+        value = type(getattr(GASettings(), name))(value)
+        GeneticAlgorithm(**{name: value})
+        assert getattr(settings_from_dict({"ga": {name: value}}).ga, name) == value
+    for value in (low - step, high + step):
+        value = type(getattr(GASettings(), name))(value)
+        with pytest.raises(ConfigError, match=name):
+            GeneticAlgorithm(**{name: value})
+        with pytest.raises(ConfigError, match=f"ga.{name}"):
+            settings_from_dict({"ga": {name: value}})
