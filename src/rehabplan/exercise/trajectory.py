@@ -52,6 +52,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rehabplan.errors import ConfigError
+from rehabplan.settings import LimitSettings
+from rehabplan.units import DEG
 
 FloatArray = NDArray[np.float64]
 
@@ -658,14 +660,16 @@ class CycleLimits:
             raise ConfigError(f"period_max_s must be > 0 s; got {self.period_max_s!r}")
 
 
-#: Paper Table I: hip flexion 0..90 deg (the paper's -90..0 with our sign, positive = flexion),
-#: knee flexion 0..130 deg, |velocity| <= 180 deg/s, 0 < T <= 10 s; joint order (hip, knee).
+_TABLE_I = LimitSettings()
+#: Paper Table I, from the settings' defaults (:class:`~rehabplan.settings.LimitSettings`, the
+#: one place of its values): hip flexion 0..90 deg (the paper's -90..0 with our sign, positive =
+#: flexion), knee flexion 0..130 deg, |velocity| <= 180 deg/s, 0 < T <= 10 s; order (hip, knee).
 TABLE_I_LIMITS = CycleLimits(
-    joints=(
-        JointLimit("hip_flexion", 0.0, np.pi / 2, np.pi),
-        JointLimit("knee_flexion", 0.0, 13.0 * np.pi / 18.0, np.pi),
+    joints=tuple(
+        JointLimit(name, low * DEG, high * DEG, _TABLE_I.max_speed_deg_s * DEG)
+        for name, (low, high) in _TABLE_I.rom_deg.items()
     ),
-    period_max_s=10.0,
+    period_max_s=_TABLE_I.max_period_s,
 )
 
 
