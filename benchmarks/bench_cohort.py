@@ -20,7 +20,8 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from rehabplan.cohort.run import MemberSpec, design_member, patient_seed, run_cohort  # noqa: E402
+from rehabplan.cohort.member import MemberSpec, design_member, patient_seed  # noqa: E402
+from rehabplan.cohort.run import run_cohort  # noqa: E402
 from rehabplan.io.cohort_patients import read_patients  # noqa: E402
 from rehabplan.io.cohort_table import Status  # noqa: E402
 from rehabplan.settings import settings_from_dict  # noqa: E402

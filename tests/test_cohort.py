@@ -22,7 +22,8 @@ import pytest
 import rehabplan as rp
 from rehabplan import cohort as cohort_module
 from rehabplan.cli import main
-from rehabplan.cohort.run import patient_seed, run_cohort
+from rehabplan.cohort.member import patient_seed
+from rehabplan.cohort.run import run_cohort
 from rehabplan.io.cohort_members import MEMBER_RECORD, commit_member, member_key, read_member
 from rehabplan.io.cohort_patients import read_patients
 from rehabplan.io.cohort_table import COHORT_COLUMNS, Status
@@ -100,7 +101,7 @@ def test_patient_seed_is_stable_and_documented() -> None:
 
 
 def test_patient_seed_does_not_depend_on_the_process() -> None:
-    code = "from rehabplan.cohort.run import patient_seed; print(patient_seed(5, 'patient-007'))"
+    code = "from rehabplan.cohort.member import patient_seed; print(patient_seed(5, 'patient-007'))"
     seeds = {
         subprocess.run(
             [sys.executable, "-c", code],

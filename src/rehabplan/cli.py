@@ -346,7 +346,7 @@ patients table columns: id, height_m, mass_kg, sex, side; optional per-patient o
 hip_flexion_max_deg, knee_flexion_max_deg), k1, k2.  Bad rows are reported with their line
 and field and written to cohort.csv as "invalid"; the others go on.
 
-Patient ID is designed with seed rehabplan.cohort.run.patient_seed(SEED, ID) (the seed column of
+Patient ID is designed with seed rehabplan.cohort.member.patient_seed(SEED, ID) (the seed column of
 cohort.csv): `rehabplan design --seed <it>` with the same patient and settings reproduces
 DIR/ID/program.json.  Rerunning the same command skips finished patients.
 
@@ -565,7 +565,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
     if args.scheduler is None:
         cert = certify_uncertain(program, samples=args.samples, seed=args.seed, mapper=local_mapper)
     else:
-        from rehabplan.cohort.run import dask_client
+        from rehabplan.cohort.cluster import dask_client
 
         with dask_client(args.scheduler, 0) as client:
             cert = certify_uncertain(

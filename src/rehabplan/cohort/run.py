@@ -9,7 +9,7 @@ client places each patient's folder ``DIR/<id>/`` in one rename as soon as its t
 designing), then rewrites ``cohort.csv``.  At the end ``cohort.csv`` is rebuilt from the
 folders and ``cohort_summary.png`` is drawn.
 
-Reproducibility: patient ``id`` is designed with the seed :func:`patient_seed` ``(seed, id)``,
+Reproducibility: patient ``id`` is designed with the seed :func:`~rehabplan.cohort.member.patient_seed` ``(seed, id)``,
 which depends on nothing else, so ``rehabplan design --seed <that seed>`` with the same
 patient and settings writes the same ``program.json`` byte for byte, whether the patient ran
 alone, in a cohort, locally or on a cluster.  ``cohort.csv`` lists every member's seed.
@@ -21,18 +21,12 @@ infeasible patients are kept as found, errors are retried.
 
 from __future__ import annotations
 
-import hashlib
 import json
-import logging
 import shutil
-import signal
-import tempfile
-import threading
-import time
 import uuid
 from collections import Counter
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager, nullcontext
+from collections.abc import Iterator
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -40,9 +34,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from rich.markup import escape
 
-from rehabplan.config import Patient
-from rehabplan.designer import Optimizer, design
-from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError
+from rehabplan.cohort.cluster import dask_client
+from rehabplan.cohort.member import MemberOutcome, MemberSpec, design_member, patient_seed
+from rehabplan.designer import Optimizer
+from rehabplan.errors import ConfigError
 from rehabplan.io.cohort_members import STAGING, commit_member, member_key, read_member
 from rehabplan.io.cohort_patients import CohortTable, read_patients
 from rehabplan.io.cohort_table import (
@@ -54,103 +49,12 @@ from rehabplan.io.cohort_table import (
     member_row,
     write_cohort_csv,
 )
-from rehabplan.io.outputs import write_program_outputs
 from rehabplan.settings import Settings
 
 if TYPE_CHECKING:
     from distributed import Client, Future
     from rich.console import Console
     from rich.progress import Progress, TaskID
-
-
-def patient_seed(base_seed: int, patient_id: str) -> int:
-    """The seed a cohort designs patient ``patient_id`` with.
-
-    ``numpy.random.SeedSequence(base_seed, spawn_key=(h,)).generate_state(1, numpy.uint32)[0]``
-    where ``h`` is the first 8 bytes of the SHA-256 of the UTF-8 id read as a big-endian
-    integer: stable across processes, machines and Python versions (unlike ``hash()``) and
-    independent of the other patients and of the row order.
-
-    Parameters
-    ----------
-    base_seed : int
-        The cohort's ``--seed`` (>= 0).
-    patient_id : str
-        The patient's ``id``, exactly as in the table.
-
-    Returns
-    -------
-    int
-        A seed in [0, 2**32), for ``rehabplan design --seed``.
-
-    Raises
-    ------
-    ConfigError
-        If ``base_seed`` is not an integer >= 0.
-    """
-    if isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer)) or base_seed < 0:
-        raise ConfigError(f"seed: expected an integer >= 0, got {base_seed!r}")
-    spawn = int.from_bytes(hashlib.sha256(patient_id.encode("utf-8")).digest()[:8], "big")
-    return int(
-        np.random.SeedSequence(int(base_seed), spawn_key=(spawn,)).generate_state(
-            1, dtype=np.uint32
-        )[0]
-    )
-
-
-@dataclass(frozen=True)
-class MemberSpec:
-    """One patient's design job, as sent to a worker."""
-
-    id: str
-    patient: Patient
-    settings: Settings
-    seed: int
-    optimizer: str
-
-
-@dataclass(frozen=True)
-class MemberOutcome:
-    """What a worker sends back: the status, the error if any, the design's files by name
-    (empty unless ok) and the worker's wall time (s; ``None`` if the task itself was lost)."""
-
-    id: str
-    status: Status
-    error: str
-    wall_time_s: float | None
-    files: Mapping[str, bytes]
-
-
-def design_member(spec: MemberSpec, figures: bool) -> MemberOutcome:
-    """Design one patient and render its output files in memory (runs on a Dask worker).
-
-    Any exception of the design is this patient's outcome (``error``, with its type and
-    message), never the cohort's.
-
-    Parameters
-    ----------
-    spec : MemberSpec
-        Patient, settings, seed and optimizer.
-    figures : bool
-        Also render the figures and the HTML report.
-
-    Returns
-    -------
-    MemberOutcome
-    """
-    start = time.perf_counter()
-    try:
-        program = design(spec.patient, spec.settings, optimizer=spec.optimizer, seed=spec.seed)
-        with tempfile.TemporaryDirectory(prefix="rehabplan-cohort-") as tmp:
-            folder = write_program_outputs(program, Path(tmp) / "design", figures=figures)
-            files = {path.name: path.read_bytes() for path in sorted(folder.iterdir())}
-    except InfeasibleError as exc:
-        return MemberOutcome(spec.id, Status.INFEASIBLE, str(exc), time.perf_counter() - start, {})
-    except Exception as exc:  # noqa: BLE001 - one patient's failure must not stop the cohort
-        return MemberOutcome(
-            spec.id, Status.ERROR, f"{type(exc).__name__}: {exc}", time.perf_counter() - start, {}
-        )
-    return MemberOutcome(spec.id, Status.OK, "", time.perf_counter() - start, files)
 
 
 @dataclass(frozen=True)
@@ -177,66 +81,6 @@ class CohortResult:
     def counts(self) -> Counter[Status]:
         """Number of rows of each status."""
         return Counter(row.status for row in self.rows)
-
-
-MALLOC_TRIM_THRESHOLD = 2**30
-"""glibc's trim threshold in the local workers (bytes): memory is kept for reuse up to 1 GiB."""
-
-
-@contextmanager
-def dask_client(scheduler: str | None, workers: int) -> Iterator[Client]:
-    """A client of ``scheduler``, or of a new local cluster of ``workers`` processes."""
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise RehabPlanError("cohort runs need Dask: pip install 'rehabplan[cohort]'") from None
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="15s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise ConfigError(f"scheduler: cannot connect to {scheduler!r}: {exc}") from None
-        with client:
-            yield client
-        return
-    import dask
-
-    # Two Dask defaults slow a design in a worker by about half (measured: 13.3 s against 9.8 s
-    # in-process): the nanny's MALLOC_TRIM_THRESHOLD_=65536, which makes glibc return the
-    # evaluation's large temporaries to the OS after every use, and the statistical profiler,
-    # which samples every worker thread's stack every 10 ms.  Workers of an existing scheduler
-    # should be started with the same two settings.
-    local = {
-        "distributed.worker.profile.enabled": False,
-        "distributed.nanny.pre-spawn-environ": {
-            "MALLOC_TRIM_THRESHOLD_": str(MALLOC_TRIM_THRESHOLD)
-        },
-    }
-    with dask.config.set(local):
-        with _sigint_ignored():
-            cluster = LocalCluster(
-                n_workers=workers,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
-        with cluster, Client(cluster) as client:
-            yield client
-
-
-@contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """Ignore SIGINT while the local workers are spawned, so that they inherit the ignored
-    signal: a Ctrl-C (sent to the whole process group) then reaches only this process, which
-    shuts the cluster down, instead of killing every worker with a traceback."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 class _Progress:
@@ -465,7 +309,7 @@ def run_cohort(
     settings : Settings, optional
         Settings of every patient before its own overrides (default: the paper's).
     seed : int
-        Base seed; patient ``id`` is designed with :func:`patient_seed` ``(seed, id)``.
+        Base seed; patient ``id`` is designed with :func:`~rehabplan.cohort.member.patient_seed` ``(seed, id)``.
     optimizer : {"ga", "cmaes"}
         Search algorithm.
     workers : int
