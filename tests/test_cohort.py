@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 
 import rehabplan as rp
-from rehabplan import cohort as cohort_module
 from rehabplan.cli import main
+from rehabplan.cohort import run as cohort_module
 from rehabplan.cohort.member import patient_seed
 from rehabplan.cohort.run import run_cohort
 from rehabplan.io.cohort_members import MEMBER_RECORD, commit_member, member_key, read_member

@@ -11,7 +11,6 @@ import pytest
 import reference_solver
 from test_distribution import GROUPS, leg_problems
 
-import rehabplan.muscles.distribution as compatibility
 from rehabplan.muscles import TOLERANCES, distribute_forces
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
 
@@ -34,11 +33,10 @@ def load_search_frames(n: int) -> tuple[np.ndarray, ...]:
     )
 
 
-def test_top_level_and_compatibility_imports_are_the_solver() -> None:
+def test_top_level_import_is_the_solver() -> None:
     import rehabplan
 
     assert rehabplan.distribute_forces is distribute_forces
-    assert compatibility.distribute_forces is distribute_forces
     from rehabplan.muscles.distribution import distribute_forces as home
 
     assert home is distribute_forces
