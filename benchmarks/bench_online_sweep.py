@@ -31,8 +31,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-from rehabplan.design import design  # noqa: E402
-from rehabplan.evaluate import Evaluation, evaluate_plans  # noqa: E402
+from rehabplan.designer import design  # noqa: E402
+from rehabplan.evaluation import Evaluation, evaluate_plans  # noqa: E402
 from rehabplan.online import (  # noqa: E402
     SCENARIOS,
     Kind,

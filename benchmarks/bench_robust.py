@@ -24,10 +24,10 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-from rehabplan.design import design  # noqa: E402
+from rehabplan.designer import design  # noqa: E402
 from rehabplan.errors import InfeasibleError  # noqa: E402
-from rehabplan.outputs import write_program_outputs  # noqa: E402
-from rehabplan.program_io import load_design  # noqa: E402
+from rehabplan.io.outputs import write_program_outputs  # noqa: E402
+from rehabplan.io.program_folder import load_design  # noqa: E402
 from rehabplan.settings import settings_from_dict  # noqa: E402
 from rehabplan.uncertainty.certificate import SHEAR, certify_uncertain, design_program  # noqa: E402
 from rehabplan.uncertainty.sampling import GROUPS  # noqa: E402

@@ -14,11 +14,10 @@ from test_distribution import GROUPS, leg_problems
 from test_force_design import PAPER_PLAN
 
 import rehabplan as rp
-import rehabplan.distribution as compatibility
-from rehabplan.evaluate import Context, evaluate
-from rehabplan.force_design import force_direction, shear_jacobian, solve_muscles
+from rehabplan.evaluation import Context, evaluate
 from rehabplan.muscles import TOLERANCES, distribute_forces, distribution
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
+from rehabplan.robot.force_design import force_direction, shear_jacobian, solve_muscles
 from rehabplan.settings import Settings
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
@@ -40,11 +39,10 @@ def load_search_frames(n: int) -> tuple[np.ndarray, ...]:
     )
 
 
-def test_top_level_and_compatibility_imports_are_the_solver() -> None:
+def test_top_level_import_is_the_solver() -> None:
     import rehabplan
 
     assert rehabplan.distribute_forces is distribute_forces
-    assert compatibility.distribute_forces is distribute_forces
     from rehabplan.muscles.distribution import distribute_forces as home
 
     assert home is distribute_forces

@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 
 import rehabplan as rp
 from rehabplan.cli import main
-from rehabplan.design import design
-from rehabplan.evaluate import Context, evaluate
-from rehabplan.force_design import solve_muscles
+from rehabplan.designer import design
+from rehabplan.evaluation import Context, evaluate
+from rehabplan.io.outputs import write_program_outputs
 from rehabplan.online import (
     SCENARIOS,
     Command,
@@ -42,7 +42,7 @@ from rehabplan.online import (
 )
 from rehabplan.online.corrector import STOPPING
 from rehabplan.online.shear import min_norm_step, relaxed_hold_force
-from rehabplan.outputs import write_program_outputs
+from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from test_safety_export import make_design_folder
 
-from rehabplan.evaluate import Context
-from rehabplan.export.robot import RATE_RANGE_HZ, export_robot
-from rehabplan.program_io import LoadedDesign, load_design
-from rehabplan.rate_certificate import (
+from rehabplan.evaluation import Context
+from rehabplan.io.program_folder import LoadedDesign, load_design
+from rehabplan.robot.program import RATE_RANGE_HZ, export_robot
+from rehabplan.robot.rate_certificate import (
     BETWEEN_SAMPLES_CHECK,
     DENSE_RATE_HZ,
     between_samples_bound,
@@ -23,7 +23,7 @@ from rehabplan.rate_certificate import (
     export_force,
     first_certified,
 )
-from rehabplan.safety import sample_times
+from rehabplan.robot.safety import sample_times
 
 
 @pytest.fixture(scope="module")

@@ -11,10 +11,10 @@ import pytest
 
 import rehabplan as rp
 from rehabplan.cli import main
-from rehabplan.design import design
+from rehabplan.designer import design
 from rehabplan.errors import ConfigError, InfeasibleError
-from rehabplan.evaluate import Evaluation, evaluate
-from rehabplan.plan import Plan
+from rehabplan.evaluation import Evaluation, evaluate
+from rehabplan.exercise.plan import Plan
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.uncertainty.robust import NOMINAL_FIRST, SCENARIO_STREAM, Scenarios
 from rehabplan.uncertainty.sampling import GROUPS, draw, perturbed_model, spreads

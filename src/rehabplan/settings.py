@@ -24,7 +24,7 @@ from pydantic_core import ErrorDetails
 from rehabplan.config import CompressionAxis
 from rehabplan.errors import ConfigError
 from rehabplan.model.schema import DOF_NAMES
-from rehabplan.recruitment import Recruitment
+from rehabplan.muscles.recruitment import Recruitment
 from rehabplan.units import DEG
 
 PAPER_SIGN = {"hip_flexion": -1.0, "knee_flexion": 1.0}
@@ -62,7 +62,7 @@ class ExerciseSettings(Record):
     """Time samples per cycle while searching; the chosen plan is then re-evaluated (and its
     force redesigned) at ``samples_per_cycle``, and only a plan feasible there is accepted.
     ``"auto"`` chooses the coarsest grid that judges probe plans as the program's grid does
-    (:mod:`rehabplan.search_grid`)."""
+    (:mod:`rehabplan.search.grid`)."""
     search_grid_tolerance: Finite = Field(0.01, gt=0.0, lt=1.0)
     """With ``search_samples_per_cycle = "auto"``: largest relative E error of a probe plan on
     the search grid against the program's grid."""
@@ -197,7 +197,7 @@ class MuscleSettings(Record):
     reserve_max_N_m: Finite = Field(10.0, ge=0.0, le=100.0)
     """Bound on each reserve torque (N·m)."""
     recruitment: Recruitment = Recruitment.PAPER
-    """Recruitment model (:mod:`rehabplan.recruitment`): ``"paper"`` (min Σ(f/PCSA)³ within
+    """Recruitment model (:mod:`rehabplan.muscles.recruitment`): ``"paper"`` (min Σ(f/PCSA)³ within
     the Hill bounds), ``"co_contraction"`` (the knee's extensors and flexors held at least at
     ``co_contraction_activation``) or ``"emg_bounds"`` (per-actuator activation floors from
     ``min_activation``).  All keep the paper's criterion and raise lower force bounds only."""
@@ -245,15 +245,32 @@ class KneeSettings(Record):
     compression_axis: CompressionAxis = CompressionAxis.LONG_AXIS
 
 
-class GASettings(Record):
-    """The paper's genetic algorithm (section V.A)."""
+GA_RANGES: dict[str, tuple[float, float]] = {
+    "population_size": (4, 10_000),
+    "crossover_fraction": (0.0, 1.0),
+    "mutation_rate": (0.0, 0.5),
+    "selection_threshold": (0.0, 1.0),
+    "bits_per_parameter": (2, 20),
+}
+"""Closed range of each setting of the genetic algorithm: the one table both
+:class:`GASettings` and :class:`~rehabplan.search.ga.GeneticAlgorithm` check."""
 
-    population_size: int = Field(100, ge=4, le=10000)
-    crossover_fraction: Finite = Field(0.25, ge=0.0, le=1.0)
-    mutation_rate: Finite = Field(0.01, ge=0.0, le=0.5)
-    selection_threshold: Finite = Field(0.05, gt=0.0, lt=1.0)
+
+def _ga_field(name: str, default: float) -> Any:
+    low, high = GA_RANGES[name]
+    return Field(default, ge=low, le=high)
+
+
+class GASettings(Record):
+    """The paper's genetic algorithm (section V.A): the one place of its values, which are
+    also the defaults of :class:`~rehabplan.search.ga.GeneticAlgorithm`."""
+
+    population_size: int = _ga_field("population_size", 100)
+    crossover_fraction: Finite = _ga_field("crossover_fraction", 0.25)
+    mutation_rate: Finite = _ga_field("mutation_rate", 0.01)
+    selection_threshold: Finite = _ga_field("selection_threshold", 0.05)
     stall_generations: int = Field(5, ge=1, le=1000)
-    bits_per_parameter: int = Field(7, ge=2, le=20)
+    bits_per_parameter: int = _ga_field("bits_per_parameter", 7)
     max_generations: int = Field(200, ge=1, le=100000)
 
 

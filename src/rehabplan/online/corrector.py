@@ -64,7 +64,8 @@ from enum import Enum
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluate import Evaluation
+from rehabplan.evaluation import Evaluation
+from rehabplan.exercise.plan import effective_rom
 from rehabplan.model.leg import LegModel
 from rehabplan.online.kinematics import FootKinematics
 from rehabplan.online.path import (
@@ -85,7 +86,6 @@ from rehabplan.online.shear import (
     correct_force,
     relaxed_hold_force,
 )
-from rehabplan.plan import effective_rom
 from rehabplan.program import Program
 from rehabplan.settings import Settings
 from rehabplan.units import DEG

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from rehabplan.errors import ModelError
-from rehabplan.export.files import atomic_directory, write_json
+from rehabplan.io.files import atomic_directory, write_json
 from rehabplan.uncertainty.certificate import SHEAR, UncertaintyCertificate
 
 JSON_FILE = "certificate_uncertainty.json"

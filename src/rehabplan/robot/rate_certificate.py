@@ -10,7 +10,7 @@ such a sample (:func:`export_force`); the export's certificate then checks every
 **Decision (dense design certificate):** the design itself certifies, over one cycle, the
 force the export would play at :data:`DENSE_RATE_HZ`, twice the fastest rate the robot
 supports (``export robot --rate-hz`` ≤ 1000 Hz), with every limit of
-:func:`~rehabplan.safety.certify_samples`, and adds one bound for the phases between those
+:func:`~rehabplan.robot.safety.certify_samples`, and adds one bound for the phases between those
 samples.  Why this covers every rate:
 
 - joint angles and velocities are the plan's analytic quintic, whose range and speed margins the
@@ -48,11 +48,11 @@ from typing import Any
 import numpy as np
 
 from rehabplan.errors import ModelError
-from rehabplan.evaluate import Context, Evaluation
-from rehabplan.force_design import design_force
+from rehabplan.evaluation import Context, Evaluation
+from rehabplan.exercise.plan import Plan
 from rehabplan.model.leg import LegModel
-from rehabplan.plan import Plan
-from rehabplan.safety import (
+from rehabplan.robot.force_design import design_force
+from rehabplan.robot.safety import (
     Certificate,
     Envelope,
     ForceProfile,
@@ -121,7 +121,7 @@ def export_force(
     """(n, 3) robot force (N, pelvis frame) the export plays at times ``t`` (s), and (n,) the
     knee-shear excess (N) of the interpolated force before its correction.
 
-    The design's force interpolated there (:class:`~rehabplan.safety.ForceProfile`).  Where the
+    The design's force interpolated there (:class:`~rehabplan.robot.safety.ForceProfile`).  Where the
     muscles redistribute between two design samples, a blend of two admissible forces can
     exceed the knee-shear limit; at such a sample (excess at most :data:`EXPORT_CORRECTION_N`)
     the design's own force correction is run with no margin, which brings it to the limit.

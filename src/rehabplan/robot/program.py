@@ -5,7 +5,7 @@ The CSV holds one row per sample, ``t_k = k / rate_hz`` over whole cycles plus t
 boundary ``t = cycles · T`` (whose state repeats the first row's; a robot that repeats the
 program plays every row but the last, then starts over): the foot point's position and
 velocity (``v = J(q) q̇``) and the force the robot applies to the foot, all in the robot
-base frame.  The certificate (:mod:`rehabplan.safety`) is computed from the file as written:
+base frame.  The certificate (:mod:`rehabplan.robot.safety`) is computed from the file as written:
 the CSV is read back, its forces and times drive the recomputation, and its foot track must
 match the model's at the certified joint states.  If any limit fails, :class:`SafetyError`
 is raised and no program file is left behind.
@@ -39,11 +39,11 @@ import numpy as np
 
 from rehabplan import __version__
 from rehabplan.errors import ConfigError, SafetyError
-from rehabplan.evaluate import Context
-from rehabplan.export.files import atomic_directory, write_csv, write_json
-from rehabplan.program_io import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
-from rehabplan.rate_certificate import export_force
-from rehabplan.safety import (
+from rehabplan.evaluation import Context
+from rehabplan.io.files import atomic_directory, write_csv, write_json
+from rehabplan.io.program_folder import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
+from rehabplan.robot.rate_certificate import export_force
+from rehabplan.robot.safety import (
     Certificate,
     ContinuityLimits,
     Envelope,
@@ -235,8 +235,8 @@ def _read_table(path: Path) -> np.ndarray:
 def program_force(loaded: LoadedDesign, context: Context, t: np.ndarray) -> np.ndarray:
     """(n, 3) robot force (N, pelvis frame) at the program's sample times ``t`` (s): the
     design's force interpolated there and corrected to the knee-shear limit at samples whose
-    excess is at most :data:`~rehabplan.rate_certificate.EXPORT_CORRECTION_N`
-    (:func:`~rehabplan.rate_certificate.export_force`); the certificate then checks every
+    excess is at most :data:`~rehabplan.robot.rate_certificate.EXPORT_CORRECTION_N`
+    (:func:`~rehabplan.robot.rate_certificate.export_force`); the certificate then checks every
     sample."""
     return export_force(loaded.designed, context, t)[0]
 
@@ -290,7 +290,7 @@ def _metadata(
     return {
         "schema_version": SCHEMA_VERSION,
         "rehabplan_version": __version__,
-        "description": "Foot position, velocity and robot force of a designed exercise, sampled for the robot (see rehabplan.export.robot)",
+        "description": "Foot position, velocity and robot force of a designed exercise, sampled for the robot (see rehabplan.robot.program)",
         "columns": list(COLUMNS),
         "units": UNITS,
         "frames": {"pelvis": PELVIS_FRAME, "base": base.to_dict(), "columns_expressed_in": "base"},
@@ -329,7 +329,7 @@ def export_robot(
     Parameters
     ----------
     loaded : LoadedDesign
-        The design (:func:`rehabplan.program_io.load_design`).
+        The design (:func:`rehabplan.io.program_folder.load_design`).
     out_dir : str or Path, optional
         Destination folder; default the design's own folder.
     rate_hz : float

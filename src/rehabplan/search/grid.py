@@ -18,7 +18,7 @@ every probe is feasible and its
   (a coarse grid can step over a shear peak; the force design keeps that margin in reserve).
 
 The probes' errors on every grid tried are returned for ``program.json``.  The finalists of the
-search are re-evaluated on the program's grid whatever the choice (:mod:`rehabplan.design`).
+search are re-evaluated on the program's grid whatever the choice (:mod:`rehabplan.designer`).
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rehabplan.evaluate import Context, Evaluation, evaluate_plans
+from rehabplan.evaluation import Context, Evaluation, evaluate_plans
+from rehabplan.exercise.plan import plan_space
 from rehabplan.model.leg import LegModel
-from rehabplan.plan import plan_space
 from rehabplan.settings import Settings
 
 PROBES = 100
