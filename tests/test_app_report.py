@@ -74,10 +74,11 @@ def test_the_summary_figures_and_animation_come_first_the_rest_folded(page: str)
         "<details><summary>Indices: designed vs conventional exercise</summary>",
         "<details><summary>Constraint margins of the designed exercise</summary>",
         "<details><summary>Safety certificate</summary>",
+        "<details><summary>Model uncertainty</summary>",
     ]
     positions = [page.index(m) for m in marks]
     assert positions == sorted(positions)
-    assert page.count("<details>") == page.count("</details>") == 6
+    assert page.count("<details>") == page.count("</details>") == 7
     # the certificate's table is inside its <details>, after the figures
     certificate = page[page.index("<details><summary>Safety certificate</summary>") :]
     assert "knee_shear.min_margin" in certificate.split("</details>")[0]

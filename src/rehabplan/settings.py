@@ -62,7 +62,7 @@ class ExerciseSettings(Record):
     """Time samples per cycle while searching; the chosen plan is then re-evaluated (and its
     force redesigned) at ``samples_per_cycle``, and only a plan feasible there is accepted.
     ``"auto"`` chooses the coarsest grid that judges probe plans as the program's grid does
-    (:mod:`rehabplan.search.grid`)."""
+    (:mod:`rehabplan.search_grid`)."""
     search_grid_tolerance: Finite = Field(0.01, gt=0.0, lt=1.0)
     """With ``search_samples_per_cycle = "auto"``: largest relative E error of a probe plan on
     the search grid against the program's grid."""
