@@ -99,7 +99,7 @@ def baseline(program, measurements: list[Measurement], steps: int) -> np.ndarray
     model, s = program.model, program.settings
     muscles = Context.build(model, s).muscles
     posture = np.array(s.exercise.posture_rad())
-    corrector = Corrector(program.designed, model, s)
+    corrector = Corrector(program)
     out = np.empty(steps)
     for k in range(steps):
         t = measurements[k].timestamp_s
@@ -132,18 +132,18 @@ def main() -> str:
     build = time.perf_counter()
     knee = KneeShearModel(KneeTable.build(ev, model, settings), model, settings)
     build = time.perf_counter() - build
-    probe = Corrector(ev, model, settings, knee=knee)
+    probe = Corrector(program, knee=knee)
     nominal = stream(probe, STEPS, 0.0, seed=1)
     deviated = stream(probe, DEVIATED_STEPS, 3.0, seed=2)
     # the 120,000 recorded samples are the benchmark's, not the loop's: keep the garbage
     # collector from walking them during the timed steps
     gc.collect()
     gc.freeze()
-    lat_nominal, c1 = run(Corrector(ev, model, settings, knee=knee), nominal)
-    lat_deviated, c2 = run(Corrector(ev, model, settings, knee=knee), deviated)
+    lat_nominal, c1 = run(Corrector(program, knee=knee), nominal)
+    lat_deviated, c2 = run(Corrector(program, knee=knee), deviated)
     lat_base = baseline(program, nominal, BASELINE_STEPS)
     lat_quiet = replayed_minimum(
-        lambda: Corrector(ev, model, settings, knee=knee), nominal[:QUIET_STEPS], QUIET_PASSES
+        lambda: Corrector(program, knee=knee), nominal[:QUIET_STEPS], QUIET_PASSES
     )
     states = {c1.state.value, c2.state.value}
     p99 = float(np.percentile(lat_nominal, 99))

@@ -67,9 +67,7 @@ def sweep(program: rp.Program) -> dict[str, list]:
         start = min(x.onset_s for x in scenarios) - LEAD_S
         duration = max(x.end_s for x in scenarios) - start + SETTLE_S
         for log in simulate(
-            ev,
-            model,
-            s,
+            program,
             scenarios,
             duration,
             start_s=start,

@@ -95,7 +95,7 @@ def start_s(program) -> float:
 @pytest.fixture(scope="module")
 def knee(program) -> KneeShearModel:
     return KneeShearModel(
-        KneeTable.build(program.designed, program.model, program.settings),
+        KneeTable.build(program),
         program.model,
         program.settings,
     )
@@ -110,8 +110,8 @@ def runs(program, knee, start_s):
     perturbed = [s for s in scenarios if s.kind is not Kind.FAULT]
     faulted = [s for s in scenarios if s.kind is Kind.FAULT]
     kw["actual_shear"] = True
-    logs = simulate(program.designed, program.model, program.settings, perturbed, PERTURBED_S, **kw)
-    logs += simulate(program.designed, program.model, program.settings, faulted, FAULTED_S, **kw)
+    logs = simulate(program, perturbed, PERTURBED_S, **kw)
+    logs += simulate(program, faulted, FAULTED_S, **kw)
     return {log.scenario.name: log for log in logs}
 
 
@@ -273,9 +273,7 @@ def test_a_push_no_force_can_balance_ends_in_a_safe_stop(program, knee, start_s)
     limit and stops, its commanded states certified until then."""
     base = make_scenario("voluntary_push", program.designed.cycle.period, seed=0)
     strong = replace(base, torque_N_m={k: 3.0 * v for k, v in base.torque_N_m.items()})
-    log = simulate(
-        program.designed, program.model, program.settings, [strong], 0.8, start_s=start_s, knee=knee
-    )[0]
+    log = simulate(program, [strong], 0.8, start_s=start_s, knee=knee)[0]
     stop = log.first_time((State.SAFE_STOP,))
     assert stop is not None and strong.onset_s < stop < strong.onset_s + 0.5
     moving = np.array([s not in STOPPING for s in log.state])
@@ -296,9 +294,7 @@ def test_same_seed_same_run_and_seeds_jitter_the_scenario(program, knee) -> None
     scenario = replace(make_scenario("sudden_flexion", period, seed=1), onset_s=start + 0.05)
     a, b = (
         simulate(
-            program.designed,
-            program.model,
-            program.settings,
+            program,
             [scenario],
             0.15,
             start_s=start,
@@ -409,9 +405,7 @@ def test_injected_faults_never_raise_and_end_in_a_safe_stop(
     program, knee, kind: str, at: int, value: float, phase: float, seed: int
 ) -> None:
     start = phase * program.designed.cycle.period
-    corrector = Corrector(
-        program.designed, program.model, program.settings, knee=knee, start_s=start
-    )
+    corrector = Corrector(program, knee=knee, start_s=start)
     rng = np.random.default_rng(seed)
     speed = program.settings.limits.max_speed_deg_s * DEG
     commands: list[Command] = []
@@ -446,7 +440,7 @@ def test_injected_faults_never_raise_and_end_in_a_safe_stop(
 def test_an_internal_error_is_a_safe_stop_not_an_exception(
     program, knee, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    corrector = Corrector(program.designed, program.model, program.settings, knee=knee)
+    corrector = Corrector(program, knee=knee)
     stream = _measurements(corrector, np.arange(5) * 1e-3, np.random.default_rng(0))
     for k in range(3):
         assert corrector.step(k * 1e-3, stream[k]).state is State.TRACKING
@@ -781,9 +775,7 @@ def accounted(program, knee, start_s):
     names = ("knee_extensor_spasm", "stop_request", "voluntary_push")
     scenarios = [make_scenario(n, period, seed=0) for n in names]
     return simulate(
-        program.designed,
-        program.model,
-        program.settings,
+        program,
         scenarios,
         1.5,
         start_s=start_s,
@@ -897,13 +889,9 @@ def lowered(program, knee, start_s):
     """A stop request held 0.3 s, then lowered at 40 deg/s, with the simulated leg's shear."""
     online = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0)
     scenario = make_scenario("stop_request", program.designed.cycle.period, seed=0)
-    corrector = Corrector(
-        program.designed, program.model, program.settings, online, knee=knee, start_s=start_s
-    )
+    corrector = Corrector(program, online, knee=knee, start_s=start_s)
     return simulate(
-        program.designed,
-        program.model,
-        program.settings,
+        program,
         [scenario],
         3.5,
         start_s=start_s,
@@ -956,14 +944,30 @@ def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -
             online_settings(values)
     with pytest.raises(ConfigError, match="descent_speed_deg_s"):
         Corrector(
-            program.designed,
-            program.model,
-            program.settings,
+            program,
             OnlineSettings(descent_speed_deg_s=program.settings.limits.max_speed_deg_s + 1.0),
             knee=knee,
         )
     with pytest.raises(ConfigError, match="online_margin_N"):
         settings_from_dict({"robot": {"online_margin_N": 24.5}})
+
+
+def test_the_corrector_reads_model_settings_and_plan_from_the_program_alone(
+    program, knee, start_s
+) -> None:
+    """``Corrector(program)`` takes the model, settings and evaluation from the one program (no
+    copies that could disagree); the conventional exercise has no plan to correct."""
+    from rehabplan.errors import ConfigError
+
+    corrector = Corrector(program, knee=knee, start_s=start_s)
+    assert corrector.settings is program.settings and corrector.evaluation is program.designed
+    names = [program.model.dof_names[j] for j in corrector.joints]
+    assert names == list(program.designed.plan.joints)
+    assert corrector.shear_limit_N == program.settings.limits.knee_shear_N
+    with pytest.raises(ConfigError, match="program: expected a designed Program"):
+        Corrector(replace(program, designed=program.conventional), knee=knee)
+    with pytest.raises(ConfigError, match="program: expected a designed Program"):
+        Corrector(program.designed, knee=knee)  # type: ignore[arg-type]
 
 
 # ---- perturbations over seeds 0–9 on the demo program and a quick design ----------------------
@@ -983,7 +987,7 @@ def demo_program():
 
 def _sweep(program) -> dict[str, list]:
     knee = KneeShearModel(
-        KneeTable.build(program.designed, program.model, program.settings),
+        KneeTable.build(program),
         program.model,
         program.settings,
     )
@@ -994,9 +998,7 @@ def _sweep(program) -> dict[str, list]:
         start = min(s.onset_s for s in scenarios) - 0.05
         duration = max(s.end_s for s in scenarios) - start + SETTLE_S
         for log in simulate(
-            program.designed,
-            program.model,
-            program.settings,
+            program,
             scenarios,
             duration,
             start_s=start,

@@ -439,9 +439,7 @@ def test_simulation_mcap_carries_the_run_with_forces_and_corrector_state(
 
     scenario = make_scenario("force_spike", loaded.designed.cycle.period, seed=0)
     start = max(0.0, scenario.onset_s - 0.1)
-    log = simulate(loaded.designed, loaded.model, loaded.settings, [scenario], 0.3, start_s=start)[
-        0
-    ]
+    log = simulate(loaded, [scenario], 0.3, start_s=start)[0]
     path = tmp_path / "run.mcap"
     counts = write_simulation_mcap(path, log, loaded)
     messages, times, metadata = _read(path)

@@ -258,16 +258,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     err.print(
         f"simulating {scenario.name} from {start:.2f} s for {duration:g} s (onset {scenario.onset_s:.3f} s) …"
     )
-    log = simulate(
-        loaded.designed,
-        loaded.model,
-        loaded.settings,
-        [scenario],
-        duration,
-        start_s=start,
-        seed=args.seed,
-        actual_shear=True,
-    )[0]
+    log = simulate(loaded, [scenario], duration, start_s=start, seed=args.seed, actual_shear=True)[
+        0
+    ]
     for event in log.events:
         err.print(f"  {event.t_s:8.3f} s  {event.state.value}: {event.reason}")
     moving = np.array([s not in STOPPING for s in log.state])

@@ -4,7 +4,7 @@ the provenance needed to reproduce it (patient, settings, seed, package version,
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -38,6 +38,30 @@ def summary(evaluation: Evaluation, model: LegModel) -> dict[str, float]:
     }
     out.update(evaluation.indices.to_dict())
     return out
+
+
+class DesignedProgram(Protocol):
+    """What the run-time layer reads of a design: its plan's evaluation, the patient's model
+    and the settings it was designed with, all three from one design.
+
+    A :class:`Program` and a design read back from its folder
+    (:class:`~rehabplan.io.program_folder.LoadedDesign`) both are one.
+    """
+
+    @property
+    def designed(self) -> Evaluation:
+        """The designed plan's evaluation."""
+        ...
+
+    @property
+    def model(self) -> LegModel:
+        """The patient's model the plan was designed on."""
+        ...
+
+    @property
+    def settings(self) -> Settings:
+        """The settings the plan was designed with."""
+        ...
 
 
 @dataclass(frozen=True, eq=False)

@@ -66,7 +66,6 @@ import numpy as np
 from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Evaluation
 from rehabplan.exercise.plan import effective_rom
-from rehabplan.model.leg import LegModel
 from rehabplan.online.kinematics import FootKinematics
 from rehabplan.online.path import (
     SAMPLING_MARGIN,
@@ -86,8 +85,7 @@ from rehabplan.online.shear import (
     correct_force,
     relaxed_hold_force,
 )
-from rehabplan.program import Program
-from rehabplan.settings import Settings
+from rehabplan.program import DesignedProgram
 from rehabplan.units import DEG
 
 logger = logging.getLogger("rehabplan.online")
@@ -222,13 +220,12 @@ class Corrector:
 
     Parameters
     ----------
-    program : Program or Evaluation
-        The designed program (or its evaluation): its plan's analytic cycle and its designed
-        force ``f_ext`` on ``time_s`` (periodic).  Controller time 0 is the start of a cycle.
-    model : LegModel
-        The patient's model (the same one the program was designed with).
-    settings : Settings
-        The program's settings: speed limit, knee-shear limit, robot force limit, posture.
+    program : DesignedProgram
+        The designed program (a :class:`~rehabplan.program.Program`, or a design read back by
+        :func:`rehabplan.load_design`): its plan's analytic cycle and designed force ``f_ext``
+        on ``time_s`` (periodic), the patient's model it was designed on, and its settings
+        (speed limit, knee-shear limit, robot force limit, posture).  Controller time 0 is the
+        start of a cycle.
     online : OnlineSettings, optional
         The corrector's own limits and thresholds.
     knee : KneeShearModel, optional
@@ -245,17 +242,18 @@ class Corrector:
 
     def __init__(
         self,
-        program: Program | Evaluation,
-        model: LegModel,
-        settings: Settings,
+        program: DesignedProgram,
         online: OnlineSettings | None = None,
         *,
         knee: KneeShearModel | None = None,
         start_s: float = 0.0,
     ) -> None:
-        evaluation = program.designed if isinstance(program, Program) else program
+        evaluation = getattr(program, "designed", None)
         if not isinstance(evaluation, Evaluation) or evaluation.plan is None:
-            raise ConfigError("program: expected a designed Program or the Evaluation of a plan")
+            raise ConfigError(
+                "program: expected a designed Program (or a loaded design) whose evaluation has a plan"
+            )
+        model, settings = program.model, program.settings
         self.online = online = online or OnlineSettings()
         self.settings = settings
         self.evaluation = evaluation

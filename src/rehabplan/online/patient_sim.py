@@ -44,6 +44,7 @@ from rehabplan.online.corrector import Command, Corrector, Event, Measurement, S
 from rehabplan.online.scenarios import Scenario
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
 from rehabplan.online.shear import KneeShearModel, KneeState
+from rehabplan.program import DesignedProgram
 from rehabplan.settings import Settings
 
 STOPPED = (State.SAFE_STOP, State.HOLDING, State.LOWERING)
@@ -278,9 +279,7 @@ def actual_knee_state(
 
 
 def simulate(
-    evaluation: Evaluation,
-    model: LegModel,
-    settings: Settings,
+    program: DesignedProgram,
     scenarios: list[Scenario],
     duration_s: float,
     *,
@@ -295,12 +294,10 @@ def simulate(
 
     Parameters
     ----------
-    evaluation : Evaluation
-        The program.
-    model : LegModel
-        The patient's model (the simulated leg and the corrector's model alike).
-    settings : Settings
-        The program's settings.
+    program : DesignedProgram
+        The designed program (a :class:`~rehabplan.program.Program`, or a design read back by
+        :func:`rehabplan.load_design`): its plan's evaluation, the patient's model (the
+        simulated leg and the corrector's model alike) and its settings.
     scenarios : list[Scenario]
         One run each.
     duration_s : float
@@ -324,11 +321,12 @@ def simulate(
     list[SimulationLog]
     """
     sim = sim or SimulationSettings()
+    evaluation, model, settings = program.designed, program.model, program.settings
     patient = SimulatedPatient(model, evaluation, settings)
     if correctors is None:
-        first = Corrector(evaluation, model, settings, knee=knee, start_s=start_s)
+        first = Corrector(program, knee=knee, start_s=start_s)
         correctors = [first] + [
-            Corrector(evaluation, model, settings, first.online, knee=first.knee, start_s=start_s)
+            Corrector(program, first.online, knee=first.knee, start_s=start_s)
             for _ in scenarios[1:]
         ]
     kin = correctors[0].kinematics
