@@ -1,5 +1,5 @@
-"""The house: the top-level API, the order of the pipeline in the imports, and one table of
-the genetic algorithm's settings."""
+"""The house: the top-level API, the order of the pipeline in the imports, one table of the
+genetic algorithm's settings, and the DOF count named once."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import pytest
 
 import rehabplan as rp
 from rehabplan.errors import ConfigError
+from rehabplan.model.schema import DOF_NAMES, N_DOF
 from rehabplan.search.ga import GeneticAlgorithm
 from rehabplan.settings import GA_RANGES, GASettings, settings_from_dict
 
@@ -23,6 +24,16 @@ EARLY = ("model", "muscles", "exercise", "search")
 """Stages that come before the evaluation: they may not import a later stage."""
 LATER = ("evaluation", "designer", "program", "robot", "io", "export", "report", "online")
 LATER += ("cohort", "app", "uncertainty", "cli")
+
+OTHER_SEVENS = {
+    "muscles/kernel.py": 1,  # the eighth kernel parameter, params[7]
+    "online/output.py": 3,  # legend font size (pt)
+    "report/figures.py": 1,  # figure 3's number of instants
+    "robot/program.py": 4,  # columns 4:7 and 7:10 of the robot program's table
+    "search/coding.py": 1,  # the paper's 7-bit coding
+    "settings.py": 1,  # the paper's 7 bits per parameter
+}
+"""Integer literals 7 in src/ that are not the number of DOFs, per file."""
 
 
 def _imports(path: Path) -> list[ast.ImportFrom]:
@@ -82,3 +93,17 @@ def test_the_ga_record_and_the_settings_accept_the_same_range(name: str) -> None
             GeneticAlgorithm(**{name: value})
         with pytest.raises(ConfigError, match=f"ga.{name}"):
             settings_from_dict({"ga": {name: value}})
+
+
+def test_the_dof_count_is_named_not_written_as_a_literal_7() -> None:
+    """Every joint-space shape in src/ uses ``N_DOF``: an integer 7 anywhere else is one of the
+    listed other meanings (a new one must be added to ``OTHER_SEVENS`` with its reason)."""
+    assert N_DOF == len(DOF_NAMES) == len(rp.build_model(rp.Patient(1.75, 70.0)).dof_names)
+    sevens: dict[str, int] = {}
+    for path in sorted(SRC.rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and type(node.value) is int and node.value == 7:
+                name = path.relative_to(SRC).as_posix()
+                sevens[name] = sevens.get(name, 0) + 1
+    assert sevens == OTHER_SEVENS

@@ -95,7 +95,7 @@ def start_s(program) -> float:
 @pytest.fixture(scope="module")
 def knee(program) -> KneeShearModel:
     return KneeShearModel(
-        KneeTable.build(program),
+        KneeTable.build(program.designed, program.model, program.settings),
         program.model,
         program.settings,
     )
@@ -987,7 +987,7 @@ def demo_program():
 
 def _sweep(program) -> dict[str, list]:
     knee = KneeShearModel(
-        KneeTable.build(program),
+        KneeTable.build(program.designed, program.model, program.settings),
         program.model,
         program.settings,
     )

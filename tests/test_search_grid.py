@@ -10,7 +10,7 @@ from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Context, Evaluation, evaluate_plans
 from rehabplan.exercise.plan import plan_space
 from rehabplan.model.leg import build_model
-from rehabplan.search.grid import LADDER, choose_search_grid
+from rehabplan.search_grid import LADDER, choose_search_grid
 from rehabplan.settings import Settings, settings_from_dict
 
 

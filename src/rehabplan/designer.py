@@ -8,7 +8,7 @@ raises :class:`~rehabplan.errors.InfeasibleError` naming the constraints that fa
 
 **Decision (finalists):** the search samples a cycle coarsely
 (``exercise.search_samples_per_cycle``, chosen from an error estimate by
-:mod:`rehabplan.search.grid` by default), where a plan can look feasible although its force
+:mod:`rehabplan.search_grid` by default), where a plan can look feasible although its force
 design fails between two samples.  Every plan feasible there whose E would put it among the
 :data:`FINALISTS` best is evaluated again, with its force redesigned, on the program's grid
 (``exercise.samples_per_cycle``), and the optimiser is told that E and violation
@@ -55,9 +55,9 @@ from rehabplan.search import (
     any_of,
     search,
 )
-from rehabplan.search.grid import choose_search_grid
 from rehabplan.search.polish import CompassPolish, polish
 from rehabplan.search.termination import PaperStall
+from rehabplan.search_grid import choose_search_grid
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.robust import Scenarios
 
@@ -188,7 +188,7 @@ def design_problem(
     model: LegModel, settings: Settings, seed: int = 0, search_samples: int | None = None
 ) -> DesignProblem:
     """The search problem for this model and these settings: sampled at the search grid
-    (``search_samples``, default :func:`~rehabplan.search.grid.choose_search_grid`'s), its
+    (``search_samples``, default :func:`~rehabplan.search_grid.choose_search_grid`'s), its
     finalists checked on the program's grid, both stopping the static optimisation of a frame
     at the proof that it is infeasible (the program is re-evaluated exactly); with ``[robust]``
     scenarios, drawn from ``seed``, the plans are also played on the sampled models."""

@@ -36,6 +36,7 @@ from rehabplan.exercise.trajectory import (
     uniform_grid,
 )
 from rehabplan.model.leg import KneeLoad, LegModel
+from rehabplan.model.schema import N_DOF
 from rehabplan.muscles.recruitment import activation_floors
 from rehabplan.robot.force_design import (
     ForceDesign,
@@ -218,8 +219,8 @@ def _motion_at(cycle: QuinticCycle, t: np.ndarray, context: Context) -> tuple[np
     """q, qd, qdd, qddd (P, M, 7) of a batch of cycles at times ``t`` (P, M)."""
     full = []
     for order, part in enumerate(cycle.sample(t)):
-        base = context.posture if order == 0 else np.zeros(7)
-        arr = np.broadcast_to(base, part.shape[:-1] + (7,)).copy()
+        base = context.posture if order == 0 else np.zeros(N_DOF)
+        arr = np.broadcast_to(base, part.shape[:-1] + (N_DOF,)).copy()
         arr[..., context.joint_index] = part
         full.append(arr)
     return tuple(full)
@@ -277,12 +278,12 @@ def _torque_rate_rule(
     q, qd, qdd, _ = _motion_at(cycle, t.reshape(p, m * 2), context)
     s = context.settings
     tau = context.model.inverse_dynamics(
-        q.reshape(-1, 7),
-        qd.reshape(-1, 7),
-        qdd.reshape(-1, 7),
+        q.reshape(-1, N_DOF),
+        qd.reshape(-1, N_DOF),
+        qdd.reshape(-1, N_DOF),
         f_ext=np.repeat(force, m * 2, axis=0),
         coriolis=s.exercise.coriolis,
-    ).reshape(p, m, 2, 7)
+    ).reshape(p, m, 2, N_DOF)
     rate = (tau[:, :, 1] - tau[:, :, 0]) / (2.0 * step[..., None])
     return torque_rate_index(rule.weights, rate)
 
@@ -363,9 +364,9 @@ def evaluate_plans(
     p, n = t.shape
     s = context.settings
     analysis = model.analyse(
-        q.reshape(p * n, 7),
-        qd.reshape(p * n, 7),
-        qdd.reshape(p * n, 7),
+        q.reshape(p * n, N_DOF),
+        qd.reshape(p * n, N_DOF),
+        qdd.reshape(p * n, N_DOF),
         coriolis=s.exercise.coriolis,
         axis=s.knee.compression_axis,
     )

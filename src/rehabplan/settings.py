@@ -23,7 +23,7 @@ from pydantic_core import ErrorDetails
 
 from rehabplan.config import CompressionAxis
 from rehabplan.errors import ConfigError
-from rehabplan.model.schema import DOF_NAMES
+from rehabplan.model.schema import DOF_NAMES, N_DOF
 from rehabplan.muscles.recruitment import Recruitment
 from rehabplan.units import DEG
 
@@ -52,7 +52,7 @@ def _ordered(name: str, value: Range) -> Range:
 class ExerciseSettings(Record):
     """What is exercised and how the plan is sampled and scored."""
 
-    joints: tuple[str, ...] = Field(("hip_flexion", "knee_flexion"), min_length=1, max_length=7)
+    joints: tuple[str, ...] = Field(("hip_flexion", "knee_flexion"), min_length=1, max_length=N_DOF)
     """Exercised DOFs (the paper's m = 2: hip and knee flexion)."""
     posture_deg: dict[str, Finite] = Field(default_factory=dict)
     """Start angle of each exercised DOF and held angle of every other DOF (deg, default 0)."""
@@ -62,7 +62,7 @@ class ExerciseSettings(Record):
     """Time samples per cycle while searching; the chosen plan is then re-evaluated (and its
     force redesigned) at ``samples_per_cycle``, and only a plan feasible there is accepted.
     ``"auto"`` chooses the coarsest grid that judges probe plans as the program's grid does
-    (:mod:`rehabplan.search.grid`)."""
+    (:mod:`rehabplan.search_grid`)."""
     search_grid_tolerance: Finite = Field(0.01, gt=0.0, lt=1.0)
     """With ``search_samples_per_cycle = "auto"``: largest relative E error of a probe plan on
     the search grid against the program's grid."""

@@ -76,7 +76,7 @@ BODY_NAMES = ("femur", "tibia", "foot")
 
 HIP_COORDS = DOF_NAMES[0:3]
 KNEE_COORD = DOF_NAMES[3]
-ANKLE_COORDS = DOF_NAMES[4:7]
+ANKLE_COORDS = DOF_NAMES[4:]
 
 
 def opensim_api() -> Any:

@@ -63,6 +63,7 @@ from rehabplan.export.ros_messages import definition
 from rehabplan.export.urdf import BASE, JOINT_NAMES, LegUrdf, build_urdf
 from rehabplan.io.files import atomic_directory
 from rehabplan.io.program_folder import PROGRAM_FILE, LoadedDesign
+from rehabplan.model.schema import N_DOF
 from rehabplan.robot.program import (
     CSV_FILE,
     DEFAULT_BASE_POSE,
@@ -491,7 +492,7 @@ def write_simulation_mcap(
     stream = RosStream(
         time_s=np.asarray(log.time_s, dtype=float),
         q=full(log.q_actual, context.posture),
-        qd=full(log.qd_actual, np.zeros(7)),
+        qd=full(log.qd_actual, np.zeros(N_DOF)),
         foot_target_m=base_pose.points_to_base(urdf.foot_point(command)),
         wrenches_N={
             f"/rehabplan/foot_wrench{suffix}": base_pose.vectors_to_base(force)

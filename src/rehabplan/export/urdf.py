@@ -33,7 +33,7 @@ import numpy as np
 
 from rehabplan.config import Sex, Side
 from rehabplan.model.leg import LegModel
-from rehabplan.model.schema import DOF_NAMES
+from rehabplan.model.schema import DOF_NAMES, N_DOF
 from rehabplan.robot.program import BasePose
 
 KNEE_TRANSLATIONS = ("knee_translation_x", "knee_translation_y")
@@ -381,8 +381,8 @@ def build_urdf(model: LegModel, base_pose: BasePose) -> LegUrdf:
     zero = np.zeros(3)
     ex, ey, ez = np.eye(3)
     # the held point in the foot frame, from the model's own foot point at the zero posture
-    rest = model.pose(np.zeros((1, 7)))
-    held = model.foot_point(np.zeros((1, 7)))[0] * m - rest.origin[0, 2]
+    rest = model.pose(np.zeros((1, N_DOF)))
+    held = model.foot_point(np.zeros((1, N_DOF)))[0] * m - rest.origin[0, 2]
     knee0 = g.knee(np.zeros(1))[0]
     dof_range = {name: tuple(model.dof_ranges[i]) for i, name in enumerate(DOF_NAMES)}
 

@@ -25,6 +25,7 @@ from rehabplan.model.kinematics import (
     Pose,
     points_world,
 )
+from rehabplan.model.schema import N_DOF
 
 
 @dataclass(frozen=True)
@@ -193,7 +194,7 @@ def lengths_and_moment_arms(
     if not with_moment_arms:
         return lengths, None
     unit = vec * (present / np.where(length > 0.0, length, 1.0))[:, :, None]
-    dl = np.zeros(length.shape + (7,))
+    dl = np.zeros(length.shape + (N_DOF,))
     for centre, dofs in enumerate(JOINT_DOFS):
         # Every DOF of a joint moves the same bodies; only segments with exactly one end moved
         # by the joint change length with it: by e_j · ((p − c) × u) at the moved end.

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-N_DOF = 7
+from rehabplan.model.schema import N_DOF
+
 PELVIS = -1
 FEMUR, TIBIA, FOOT = 0, 1, 2
 

@@ -40,7 +40,7 @@ from rehabplan.model.reactions import (
     subsystem_reaction,
 )
 from rehabplan.model.scaling import ScaledModel, scale_model
-from rehabplan.model.schema import DOF_NAMES, ModelData, load_model_data
+from rehabplan.model.schema import DOF_NAMES, N_DOF, ModelData, load_model_data
 from rehabplan.units import DEG
 
 SUPINE_GRAVITY = np.array([-9.81, 0.0, 0.0])
@@ -293,8 +293,8 @@ class LegModel:
         arrays: list[np.ndarray] = []
         for name, value in zip(("q",) + names, (q,) + others):
             arr = np.asarray(value, dtype=float)
-            if arr.ndim != 2 or arr.shape[1] != 7:
-                raise ConfigError(f"{name}: expected shape (N, 7), got {arr.shape}")
+            if arr.ndim != 2 or arr.shape[1] != N_DOF:
+                raise ConfigError(f"{name}: expected shape (N, {N_DOF}), got {arr.shape}")
             if arrays and arr.shape != arrays[0].shape:
                 raise ConfigError(f"{name}: shape {arr.shape} does not match q {arrays[0].shape}")
             if not np.all(np.isfinite(arr)):

@@ -21,7 +21,7 @@ from rehabplan.model.dynamics import Inertia
 from rehabplan.model.geometry import MusclePaths, lengths_and_moment_arms, path_state
 from rehabplan.model.hill import MuscleParameters
 from rehabplan.model.kinematics import PELVIS, PlanarSpline, leg_pose
-from rehabplan.model.schema import BODIES, ModelData
+from rehabplan.model.schema import BODIES, N_DOF, ModelData
 
 BODY_INDEX = {"pelvis": PELVIS, "femur": 0, "tibia": 1, "foot": 2}
 
@@ -102,7 +102,7 @@ def generic_lengths(data: ModelData) -> dict[str, float]:
 
 def musculotendon_lengths_standing(geometry: ScaledGeometry) -> np.ndarray:
     """Musculotendon lengths in the standing posture (all angles zero), (M,) m."""
-    q = np.zeros((1, 7))
+    q = np.zeros((1, N_DOF))
     pose = leg_pose(q, geometry.hip_centre, geometry.knee, geometry.ankle_centre)
     lengths, _ = lengths_and_moment_arms(
         geometry.paths, path_state(geometry.paths, pose, q), pose, False

@@ -31,6 +31,9 @@ DOF_NAMES = (
 """Generalised coordinates of the leg, positive in the direction their name says, zero in the
 anatomical (standing) posture."""
 
+N_DOF = len(DOF_NAMES)
+"""Number of the leg's degrees of freedom (7): the last axis of every joint-space array."""
+
 CONDITION_COORDINATES = {"hip_flexion": (0, 1.0), "knee_angle": (3, -1.0)}
 """OpenSim coordinate names used by conditional path points → (DOF index, sign), since the
 OpenSim knee angle is ``-knee_flexion``."""

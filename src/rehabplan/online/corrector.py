@@ -66,6 +66,7 @@ import numpy as np
 from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Evaluation
 from rehabplan.exercise.plan import effective_rom
+from rehabplan.model.schema import N_DOF
 from rehabplan.online.kinematics import FootKinematics
 from rehabplan.online.path import (
     SAMPLING_MARGIN,
@@ -528,10 +529,10 @@ class Corrector:
         elapsed = None if self._ts is None else ts - self._ts
         if measured.joint_angles_rad is not None:
             angles = np.asarray(measured.joint_angles_rad, dtype=float)
-            if angles.shape == (7,):
+            if angles.shape == (N_DOF,):
                 angles = angles[self.joints]
             if angles.shape != self.joints.shape:
-                return f"malformed measurement: joint_angles_rad has shape {angles.shape}, expected (7,) or {self.joints.shape}"
+                return f"malformed measurement: joint_angles_rad has shape {angles.shape}, expected ({N_DOF},) or {self.joints.shape}"
             if not np.all(np.isfinite(angles)):
                 return "sensor value NaN: joint angles"
             if elapsed is not None:

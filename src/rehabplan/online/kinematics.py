@@ -22,6 +22,7 @@ from scipy.linalg import lapack
 
 from rehabplan.config import Side
 from rehabplan.model.leg import LegModel
+from rehabplan.model.schema import N_DOF
 
 FOOT_BODY = 2
 """Index of the foot in :attr:`rehabplan.model.kinematics.Pose.rot`."""
@@ -182,7 +183,7 @@ class FootKinematics:
         self._knee_y = _Cubic.from_scipy(geometry.knee.y)
         self._knee_z = float(geometry.knee.z)
         # the contact point in the foot frame, from the model's public kinematics
-        q0 = np.zeros((1, 7))
+        q0 = np.zeros((1, N_DOF))
         pose = model.pose(q0)
         world = model.foot_point(q0)[0] * self.mirror
         contact = pose.rot[0, FOOT_BODY].T @ (world - pose.origin[0, FOOT_BODY])

@@ -40,6 +40,7 @@ import numpy as np
 from rehabplan.errors import ConfigError, ModelError
 from rehabplan.evaluation import Evaluation
 from rehabplan.model.leg import LegModel
+from rehabplan.model.schema import N_DOF
 from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
 from rehabplan.online.scenarios import Scenario
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
@@ -161,7 +162,7 @@ class SimulatedPatient:
 
     def full(self, q: np.ndarray) -> np.ndarray:
         """(P, 7) all joint angles from the exercised ones (P, m) (rad)."""
-        out = np.broadcast_to(self.posture, (q.shape[0], 7)).copy()
+        out = np.broadcast_to(self.posture, (q.shape[0], N_DOF)).copy()
         out[:, self.joints] = q
         return out
 
@@ -176,20 +177,20 @@ class SimulatedPatient:
             If a leg has left the model's range of motion.
         """
         p, m = q.shape
-        q_full, qd_full = self.full(q), np.zeros((p, 7))
+        q_full, qd_full = self.full(q), np.zeros((p, N_DOF))
         qd_full[:, self.joints] = qd
         low, high = self.model.dof_ranges[self.joints].T
         if np.any(q < low) or np.any(q > high):
             raise ModelError("simulated patient: the leg left the model's range of motion")
         rows = m + 1
-        qdd = np.zeros((p, rows, 7))
+        qdd = np.zeros((p, rows, N_DOF))
         qdd[:, 1:, self.joints] = np.eye(m)
         tau = self.model.inverse_dynamics(
             np.repeat(q_full, rows, axis=0),
             np.repeat(qd_full, rows, axis=0),
-            qdd.reshape(-1, 7),
+            qdd.reshape(-1, N_DOF),
             coriolis=self.coriolis,
-        ).reshape(p, rows, 7)[:, :, self.joints]
+        ).reshape(p, rows, N_DOF)[:, :, self.joints]
         bias = tau[:, 0]
         mass = np.swapaxes(tau[:, 1:] - bias[:, None, :], 1, 2)
         passive = self.model.passive_moments(q_full, qd_full)[:, self.joints]
@@ -374,7 +375,7 @@ def simulate(
     for k in range(steps):
         t = start_s + k * sim.dt_s
         torque = np.zeros((p, m))
-        plate = np.zeros((p, 7))
+        plate = np.zeros((p, N_DOF))
         q_full = patient.full(q)
         for i, scenario in enumerate(scenarios):
             if aborted[i] is not None:

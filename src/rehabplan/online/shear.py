@@ -54,13 +54,12 @@ from rehabplan.model.hill import (
 )
 from rehabplan.model.leg import LegModel
 from rehabplan.model.passive import OPENSIM_SIGN, PASSIVE_KEYS
+from rehabplan.model.schema import N_DOF
 from rehabplan.muscles import TOLERANCES, distribute_forces, kernel
 from rehabplan.online.kinematics import FootKinematics
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.settings import Settings
 from rehabplan.units import DEG
-
-N_DOF = 7
 
 COST_FACTORS = np.array([[3.0], [6.0], [3.0]])
 """Coefficients of a group's marginal cost φ'(a) = quad a² + lin a + const from its actuators'

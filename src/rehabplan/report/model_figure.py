@@ -6,6 +6,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from rehabplan.model.leg import LegModel
+from rehabplan.model.schema import N_DOF
 from rehabplan.units import DEG
 
 KNEE_MUSCLES = ("rect_fem", "vas_med", "vas_int", "vas_lat", "bifemlh", "bifemsh")
@@ -37,7 +38,7 @@ def _sweep(
     """Angles (deg) of one DOF, all others at 0, and the moment arms about it (N, 27) in cm."""
     j = model.dof_names.index(dof)
     angles = np.linspace(*span_deg, SAMPLES)
-    q = np.zeros((SAMPLES, 7))
+    q = np.zeros((SAMPLES, N_DOF))
     q[:, j] = angles * DEG
     return angles, model.moment_arms(q)[:, j, :] / 1e-2
 

@@ -43,6 +43,7 @@ from rehabplan.evaluation import Context, Evaluation
 from rehabplan.exercise.plan import Plan, effective_rom
 from rehabplan.exercise.trajectory import QuinticCycle, quintic_cycle
 from rehabplan.model.leg import LegModel, MotionGeometry
+from rehabplan.model.schema import N_DOF
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import Settings
 from rehabplan.units import DEG
@@ -465,7 +466,7 @@ def program_samples(
     parts = plan_cycle(plan, context).sample(t, order=2)
     full = []
     for order, part in enumerate(parts):
-        base = context.posture if order == 0 else np.zeros(7)
+        base = context.posture if order == 0 else np.zeros(N_DOF)
         arr = np.tile(base, (t.size, 1))
         arr[:, context.joint_index] = part
         full.append(arr)

@@ -25,6 +25,7 @@ from rehabplan.model.anthropometry import Segment
 from rehabplan.model.leg import LegModel
 from rehabplan.model.passive import PASSIVE_KEYS
 from rehabplan.model.scaling import ScaledModel, segment_inertia
+from rehabplan.model.schema import N_DOF
 from rehabplan.settings import UncertaintySettings
 from rehabplan.units import DEG
 
@@ -38,7 +39,7 @@ GROUPS = (
 """Parameter groups, in the order of their slices of ``z`` (also the ``[uncertainty]`` keys)."""
 
 SEGMENTS = ("thigh", "shank", "foot")
-N_DOF, N_ACTUATORS, N_GROUPS = 7, 27, 19
+N_ACTUATORS, N_GROUPS = 27, 19
 
 
 def group_sizes(n_groups: int = N_GROUPS) -> dict[str, int]:
