@@ -127,3 +127,33 @@ def test_search_grid_e_agrees_with_the_dense_grid_on_feasible_plans(standard_mod
             checked += 1
             assert rough.indices.E == pytest.approx(fine.indices.E, rel=0.01)
     assert checked >= 2
+
+
+def test_a_rejected_plans_violation_is_normalised_by_each_limits_own_scale(
+    standard_model: rp.LegModel,
+) -> None:
+    """Too high and too fast: the violation sum divides each excess by the scale its limit
+    carries (1 rad for the angle, the speed limit for the speed), whatever the names."""
+    from rehabplan.evaluation import Rejection, evaluate_plans
+    from rehabplan.exercise.plan import Plan
+
+    settings = Settings()
+    plan = Plan(
+        joints=("hip_flexion", "knee_flexion"),
+        alpha=np.array([100.0, 60.0]) * DEG,
+        t1=np.array([1.0, 1.0]),
+        d1=np.zeros(2),
+        d2=np.zeros(2),
+        period=2.0,
+        force_N=0.0,
+        force_rz=0.0,
+        force_ry=0.0,
+    )
+    (rejected,) = evaluate_plans([plan], standard_model, settings)
+    assert isinstance(rejected, Rejection) and rejected.reason == "path limits"
+    failed = rejected.failed_constraints()
+    assert set(failed) == {"hip_flexion.angle_high_rad", "hip_flexion.speed_max_rad_s"}
+    assert failed["hip_flexion.angle_high_rad"] == pytest.approx(-10.0 * DEG, abs=1e-9)
+    speed = settings.limits.max_speed_deg_s * DEG
+    expected = -failed["hip_flexion.angle_high_rad"] - failed["hip_flexion.speed_max_rad_s"] / speed
+    assert rejected.violation == pytest.approx(expected, rel=1e-12)

@@ -11,7 +11,9 @@ from hypothesis import strategies as st
 
 from rehabplan.errors import ConfigError
 from rehabplan.exercise.trajectory import (
+    ANGLE_SCALE_RAD,
     TABLE_I_LIMITS,
+    TIME_SCALE_S,
     CycleLimits,
     JointLimit,
     QuinticCycle,
@@ -376,7 +378,7 @@ def test_margins_of_a_straight_leg_raise_are_exact() -> None:
     assert margins["knee_flexion.angle_high_rad"] == pytest.approx(13 * np.pi / 18, abs=1e-14)
     assert margins["period_high_s"] == pytest.approx(6.0)
     assert margins["hip_flexion.t1_low_s"] == margins["hip_flexion.t1_high_s"] == 2.0
-    assert report.ok and report.violations() == ()
+    assert report.feasible and report.violations() == ()
 
 
 @pytest.mark.parametrize("excess", [1e-9, 1e-3, 0.4])
@@ -393,7 +395,7 @@ def test_violations_are_detected_exactly_when_present(excess: float) -> None:
             10.0,
         )
         report = check_limits(straight_leg_raise(top, period), limits)
-        assert bool(report.ok) is not violated
+        assert bool(report.feasible) is not violated
         found = report.violations()
         if violated:
             assert [v.name for v in found] == ["hip_flexion.speed_max_rad_s"]
@@ -455,11 +457,26 @@ def test_limits_must_match_the_joints() -> None:
         JointLimit("hip", 0.0, 1.0, 0.0)
 
 
+def test_each_limit_carries_its_violation_scale() -> None:
+    """Angles are normalised by 1 rad, times by 1 s, a joint's speed by its own speed limit."""
+    limits = CycleLimits(
+        (JointLimit("hip_flexion", 0.0, 2.0, 3.0), JointLimit("knee_flexion", -0.1, 2.0, 5.0)),
+        10.0,
+    )
+    report = check_limits(straight_leg_raise(1.0, 4.0), limits)
+    scales = dict(zip(report.names, report.scales))
+    assert len(report.scales) == len(report.names) == report.margins.shape[-1]
+    assert scales["hip_flexion.speed_max_rad_s"] == 3.0
+    assert scales["knee_flexion.speed_max_rad_s"] == 5.0
+    others = {v for k, v in scales.items() if not k.endswith("speed_max_rad_s")}
+    assert others == {ANGLE_SCALE_RAD} == {TIME_SCALE_S}
+
+
 def test_batched_report_indexes_plans() -> None:
     cycle = quintic_cycle([0.0, 0.0], [[1.0, 1.0], [1.8, 1.0]], [2.0, 2.0], 0.0, 0.0, 4.0)
     report = check_limits(cycle)
     assert report.margins.shape == (2, 12)
-    assert report.ok.tolist() == [True, False]
+    assert report.feasible.tolist() == [True, False]
     assert [v.name for v in report.violations(1)] == ["hip_flexion.angle_high_rad"]
     with pytest.raises(ConfigError, match="plan must index one plan"):
         report.violations()

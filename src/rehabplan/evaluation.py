@@ -49,8 +49,6 @@ from rehabplan.robot.force_design import (
 from rehabplan.settings import Settings
 from rehabplan.units import DEG
 
-ANGLE_SCALE_RAD = 1.0
-"""Normalisation of angle and time violations in the violation sum (rad, s)."""
 TORQUE_SCALE_N_M = 10.0
 """Normalisation of unbalanced muscle torque in the violation sum (N·m)."""
 TORQUE_RATE_RTOL = 1e-4
@@ -292,11 +290,6 @@ def _violation(margins: dict[str, float], scales: dict[str, float]) -> float:
     return float(sum(max(0.0, -v) / scales[k] for k, v in margins.items()))
 
 
-def _trajectory_scales(names: tuple[str, ...], context: Context) -> dict[str, float]:
-    speed = context.settings.limits.max_speed_deg_s * DEG
-    return {n: speed if "speed" in n else ANGLE_SCALE_RAD for n in names}
-
-
 @dataclass(frozen=True, eq=False)
 class Rejection:
     """A plan rejected before its full evaluation, with the constraints it breaks.
@@ -347,15 +340,15 @@ def evaluate_plans(
         return []
     cycle = _cycle_of(plans, context)
     report = check_limits(cycle, context.limits)
-    scales = _trajectory_scales(report.names, context)
+    scales = dict(zip(report.names, report.scales))
     margins = [dict(zip(report.names, row)) for row in report.margins]
     results: list[Evaluation | Rejection | None] = [
         None
-        if report.ok[i]
+        if report.feasible[i]
         else Rejection(plan, "path limits", margins[i], _violation(margins[i], scales))
         for i, plan in enumerate(plans)
     ]
-    ok = np.flatnonzero(report.ok)
+    ok = np.flatnonzero(report.feasible)
     if ok.size == 0:
         return _complete(results)
     sub = [plans[i] for i in ok]
@@ -412,7 +405,9 @@ def evaluate_plans(
                 design.take(frames),
                 context,
                 margins[ok[j]],
+                scales,
                 float(e_tau[k]),
+                robot=True,
             )
     return _complete(results)
 
@@ -436,9 +431,28 @@ def _subset(cycle: QuinticCycle, rows: np.ndarray) -> QuinticCycle:
 
 
 def _assemble(
-    name, plan, cycle, t, motion, torques, analysis, design, context, trajectory_margins, e_tau
+    name,
+    plan,
+    cycle,
+    t,
+    motion,
+    torques,
+    analysis,
+    design,
+    context,
+    trajectory_margins,
+    trajectory_scales,
+    e_tau,
+    *,
+    robot: bool,
 ) -> Evaluation:
-    """One plan's Evaluation from its frames' analysis and force design."""
+    """One plan's Evaluation from its frames' analysis and force design.
+
+    ``robot`` says whether the robot's force was designed for it (a searched plan): then the
+    knee-shear and robot-force limits are constraints and the force design is kept; the
+    conventional exercise (no robot force) only reports its knee shear.  ``trajectory_margins``
+    and ``trajectory_scales`` are its path limits' margins and normalisations by name
+    (:class:`~rehabplan.exercise.trajectory.LimitReport`)."""
     q, qd, qdd, qddd = motion
     s = context.settings
     forces = design.muscles.forces
@@ -449,14 +463,14 @@ def _assemble(
     indices = _indices(cycle, t, period, torques, qd, forces, arms, context, e_tau)
     residual = design.muscles.residual_torque
     margins = dict(trajectory_margins)
-    if name == "designed":
+    if robot:
         margins["knee_shear_N"] = float(np.min(s.limits.knee_shear_N - knee.shear_magnitude_N))
         margins["robot_force_N"] = float(np.min(design.force_margin_N))
     margins["reserve_torque_N_m"] = float(
         s.muscles.reserve_max_N_m - np.abs(design.muscles.reserve_torque).max()
     )
     margins["muscle_torque_residual_N_m"] = -float(np.max(np.linalg.norm(residual, axis=1)))
-    scales = _trajectory_scales(tuple(trajectory_margins), context)
+    scales = dict(trajectory_scales)
     scales.update(
         knee_shear_N=s.limits.knee_shear_N,
         robot_force_N=s.robot.max_force_N,
@@ -484,7 +498,7 @@ def _assemble(
         muscle_feasible=design.muscles.feasible,
         moment_arms=arms,
         knee=knee,
-        design=design if name == "designed" else None,
+        design=design if robot else None,
         indices=indices,
         margins=margins,
         violation=_violation(margins, scales),
@@ -581,5 +595,7 @@ def evaluate_conventional(model: LegModel, settings: Settings) -> Evaluation:
         design,
         context,
         margins,
+        dict(zip(report.names, report.scales)),
         float(torque_rate_indices(batch, np.zeros((1, 3)), context)[0]),
+        robot=False,
     )

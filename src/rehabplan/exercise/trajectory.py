@@ -660,6 +660,11 @@ class CycleLimits:
             raise ConfigError(f"period_max_s must be > 0 s; got {self.period_max_s!r}")
 
 
+ANGLE_SCALE_RAD = 1.0
+"""Normalisation of an angle-range excess in the violation sum (rad)."""
+TIME_SCALE_S = 1.0
+"""Normalisation of a timing excess (t1, the period) in the violation sum (s)."""
+
 _TABLE_I = LimitSettings()
 #: Paper Table I, from the settings' defaults (:class:`~rehabplan.settings.LimitSettings`, the
 #: one place of its values): hip flexion 0..90 deg (the paper's -90..0 with our sign, positive =
@@ -703,13 +708,18 @@ class LimitReport:
         Distance to each limit in the constraint's unit; >= 0 means satisfied. The strict
         constraints (t1 > 0, t1 < T, T > 0) always have positive margins because
         :func:`quintic_cycle` refuses plans that break them.
+    scales : tuple of float
+        Each constraint's normalisation in the violation sum, in its unit, carried with the
+        constraint: :data:`ANGLE_SCALE_RAD` for the angles, the joint's own speed limit for its
+        speed (rad/s), :data:`TIME_SCALE_S` for the times.
     """
 
     names: tuple[str, ...]
     margins: FloatArray
+    scales: tuple[float, ...]
 
     @property
-    def ok(self) -> NDArray[np.bool_]:
+    def feasible(self) -> NDArray[np.bool_]:
         """Whether each plan meets every limit, shape (*batch,)."""
         return np.all(self.margins >= 0.0, axis=-1)
 
@@ -775,4 +785,19 @@ def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> L
     margins = np.concatenate([per_joint.reshape(cycle.batch_shape + (-1,)), timing], axis=-1)
     suffixes = ("angle_low_rad", "angle_high_rad", "speed_max_rad_s", "t1_low_s", "t1_high_s")
     names = tuple(f"{joint.name}.{suffix}" for joint in limits.joints for suffix in suffixes)
-    return LimitReport(names=names + ("period_low_s", "period_high_s"), margins=margins)
+    scales = tuple(
+        scale
+        for joint in limits.joints
+        for scale in (
+            ANGLE_SCALE_RAD,
+            ANGLE_SCALE_RAD,
+            joint.speed_max_rad_s,
+            TIME_SCALE_S,
+            TIME_SCALE_S,
+        )
+    )
+    return LimitReport(
+        names=names + ("period_low_s", "period_high_s"),
+        margins=margins,
+        scales=scales + (TIME_SCALE_S, TIME_SCALE_S),
+    )
