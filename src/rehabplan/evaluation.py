@@ -36,6 +36,7 @@ from rehabplan.exercise.trajectory import (
     uniform_grid,
 )
 from rehabplan.model.leg import KneeLoad, LegModel
+from rehabplan.model.schema import N_DOF
 from rehabplan.muscles.recruitment import activation_floors
 from rehabplan.robot.force_design import (
     ForceDesign,
@@ -48,8 +49,6 @@ from rehabplan.robot.force_design import (
 from rehabplan.settings import Settings
 from rehabplan.units import DEG
 
-ANGLE_SCALE_RAD = 1.0
-"""Normalisation of angle and time violations in the violation sum (rad, s)."""
 TORQUE_SCALE_N_M = 10.0
 """Normalisation of unbalanced muscle torque in the violation sum (N·m)."""
 TORQUE_RATE_RTOL = 1e-4
@@ -218,8 +217,8 @@ def _motion_at(cycle: QuinticCycle, t: np.ndarray, context: Context) -> tuple[np
     """q, qd, qdd, qddd (P, M, 7) of a batch of cycles at times ``t`` (P, M)."""
     full = []
     for order, part in enumerate(cycle.sample(t)):
-        base = context.posture if order == 0 else np.zeros(7)
-        arr = np.broadcast_to(base, part.shape[:-1] + (7,)).copy()
+        base = context.posture if order == 0 else np.zeros(N_DOF)
+        arr = np.broadcast_to(base, part.shape[:-1] + (N_DOF,)).copy()
         arr[..., context.joint_index] = part
         full.append(arr)
     return tuple(full)
@@ -277,23 +276,18 @@ def _torque_rate_rule(
     q, qd, qdd, _ = _motion_at(cycle, t.reshape(p, m * 2), context)
     s = context.settings
     tau = context.model.inverse_dynamics(
-        q.reshape(-1, 7),
-        qd.reshape(-1, 7),
-        qdd.reshape(-1, 7),
+        q.reshape(-1, N_DOF),
+        qd.reshape(-1, N_DOF),
+        qdd.reshape(-1, N_DOF),
         f_ext=np.repeat(force, m * 2, axis=0),
         coriolis=s.exercise.coriolis,
-    ).reshape(p, m, 2, 7)
+    ).reshape(p, m, 2, N_DOF)
     rate = (tau[:, :, 1] - tau[:, :, 0]) / (2.0 * step[..., None])
     return torque_rate_index(rule.weights, rate)
 
 
 def _violation(margins: dict[str, float], scales: dict[str, float]) -> float:
     return float(sum(max(0.0, -v) / scales[k] for k, v in margins.items()))
-
-
-def _trajectory_scales(names: tuple[str, ...], context: Context) -> dict[str, float]:
-    speed = context.settings.limits.max_speed_deg_s * DEG
-    return {n: speed if "speed" in n else ANGLE_SCALE_RAD for n in names}
 
 
 @dataclass(frozen=True, eq=False)
@@ -346,15 +340,15 @@ def evaluate_plans(
         return []
     cycle = _cycle_of(plans, context)
     report = check_limits(cycle, context.limits)
-    scales = _trajectory_scales(report.names, context)
+    scales = dict(zip(report.names, report.scales))
     margins = [dict(zip(report.names, row)) for row in report.margins]
     results: list[Evaluation | Rejection | None] = [
         None
-        if report.ok[i]
+        if report.feasible[i]
         else Rejection(plan, "path limits", margins[i], _violation(margins[i], scales))
         for i, plan in enumerate(plans)
     ]
-    ok = np.flatnonzero(report.ok)
+    ok = np.flatnonzero(report.feasible)
     if ok.size == 0:
         return _complete(results)
     sub = [plans[i] for i in ok]
@@ -363,9 +357,9 @@ def evaluate_plans(
     p, n = t.shape
     s = context.settings
     analysis = model.analyse(
-        q.reshape(p * n, 7),
-        qd.reshape(p * n, 7),
-        qdd.reshape(p * n, 7),
+        q.reshape(p * n, N_DOF),
+        qd.reshape(p * n, N_DOF),
+        qdd.reshape(p * n, N_DOF),
         coriolis=s.exercise.coriolis,
         axis=s.knee.compression_axis,
     )
@@ -411,7 +405,9 @@ def evaluate_plans(
                 design.take(frames),
                 context,
                 margins[ok[j]],
+                scales,
                 float(e_tau[k]),
+                robot=True,
             )
     return _complete(results)
 
@@ -435,9 +431,28 @@ def _subset(cycle: QuinticCycle, rows: np.ndarray) -> QuinticCycle:
 
 
 def _assemble(
-    name, plan, cycle, t, motion, torques, analysis, design, context, trajectory_margins, e_tau
+    name,
+    plan,
+    cycle,
+    t,
+    motion,
+    torques,
+    analysis,
+    design,
+    context,
+    trajectory_margins,
+    trajectory_scales,
+    e_tau,
+    *,
+    robot: bool,
 ) -> Evaluation:
-    """One plan's Evaluation from its frames' analysis and force design."""
+    """One plan's Evaluation from its frames' analysis and force design.
+
+    ``robot`` says whether the robot's force was designed for it (a searched plan): then the
+    knee-shear and robot-force limits are constraints and the force design is kept; the
+    conventional exercise (no robot force) only reports its knee shear.  ``trajectory_margins``
+    and ``trajectory_scales`` are its path limits' margins and normalisations by name
+    (:class:`~rehabplan.exercise.trajectory.LimitReport`)."""
     q, qd, qdd, qddd = motion
     s = context.settings
     forces = design.muscles.forces
@@ -448,14 +463,14 @@ def _assemble(
     indices = _indices(cycle, t, period, torques, qd, forces, arms, context, e_tau)
     residual = design.muscles.residual_torque
     margins = dict(trajectory_margins)
-    if name == "designed":
+    if robot:
         margins["knee_shear_N"] = float(np.min(s.limits.knee_shear_N - knee.shear_magnitude_N))
         margins["robot_force_N"] = float(np.min(design.force_margin_N))
     margins["reserve_torque_N_m"] = float(
         s.muscles.reserve_max_N_m - np.abs(design.muscles.reserve_torque).max()
     )
     margins["muscle_torque_residual_N_m"] = -float(np.max(np.linalg.norm(residual, axis=1)))
-    scales = _trajectory_scales(tuple(trajectory_margins), context)
+    scales = dict(trajectory_scales)
     scales.update(
         knee_shear_N=s.limits.knee_shear_N,
         robot_force_N=s.robot.max_force_N,
@@ -483,7 +498,7 @@ def _assemble(
         muscle_feasible=design.muscles.feasible,
         moment_arms=arms,
         knee=knee,
-        design=design if name == "designed" else None,
+        design=design if robot else None,
         indices=indices,
         margins=margins,
         violation=_violation(margins, scales),
@@ -580,5 +595,7 @@ def evaluate_conventional(model: LegModel, settings: Settings) -> Evaluation:
         design,
         context,
         margins,
+        dict(zip(report.names, report.scales)),
         float(torque_rate_indices(batch, np.zeros((1, 3)), context)[0]),
+        robot=False,
     )

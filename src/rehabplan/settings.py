@@ -23,7 +23,7 @@ from pydantic_core import ErrorDetails
 
 from rehabplan.config import CompressionAxis
 from rehabplan.errors import ConfigError
-from rehabplan.model.schema import DOF_NAMES
+from rehabplan.model.schema import DOF_NAMES, N_DOF
 from rehabplan.muscles.recruitment import Recruitment
 from rehabplan.units import DEG
 
@@ -52,7 +52,7 @@ def _ordered(name: str, value: Range) -> Range:
 class ExerciseSettings(Record):
     """What is exercised and how the plan is sampled and scored."""
 
-    joints: tuple[str, ...] = Field(("hip_flexion", "knee_flexion"), min_length=1, max_length=7)
+    joints: tuple[str, ...] = Field(("hip_flexion", "knee_flexion"), min_length=1, max_length=N_DOF)
     """Exercised DOFs (the paper's m = 2: hip and knee flexion)."""
     posture_deg: dict[str, Finite] = Field(default_factory=dict)
     """Start angle of each exercised DOF and held angle of every other DOF (deg, default 0)."""

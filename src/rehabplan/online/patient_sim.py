@@ -40,10 +40,12 @@ import numpy as np
 from rehabplan.errors import ConfigError, ModelError
 from rehabplan.evaluation import Evaluation
 from rehabplan.model.leg import LegModel
+from rehabplan.model.schema import N_DOF
 from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
 from rehabplan.online.scenarios import Scenario
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
 from rehabplan.online.shear import KneeShearModel, KneeState
+from rehabplan.program import DesignedProgram
 from rehabplan.settings import Settings
 
 STOPPED = (State.SAFE_STOP, State.HOLDING, State.LOWERING)
@@ -160,7 +162,7 @@ class SimulatedPatient:
 
     def full(self, q: np.ndarray) -> np.ndarray:
         """(P, 7) all joint angles from the exercised ones (P, m) (rad)."""
-        out = np.broadcast_to(self.posture, (q.shape[0], 7)).copy()
+        out = np.broadcast_to(self.posture, (q.shape[0], N_DOF)).copy()
         out[:, self.joints] = q
         return out
 
@@ -175,20 +177,20 @@ class SimulatedPatient:
             If a leg has left the model's range of motion.
         """
         p, m = q.shape
-        q_full, qd_full = self.full(q), np.zeros((p, 7))
+        q_full, qd_full = self.full(q), np.zeros((p, N_DOF))
         qd_full[:, self.joints] = qd
         low, high = self.model.dof_ranges[self.joints].T
         if np.any(q < low) or np.any(q > high):
             raise ModelError("simulated patient: the leg left the model's range of motion")
         rows = m + 1
-        qdd = np.zeros((p, rows, 7))
+        qdd = np.zeros((p, rows, N_DOF))
         qdd[:, 1:, self.joints] = np.eye(m)
         tau = self.model.inverse_dynamics(
             np.repeat(q_full, rows, axis=0),
             np.repeat(qd_full, rows, axis=0),
-            qdd.reshape(-1, 7),
+            qdd.reshape(-1, N_DOF),
             coriolis=self.coriolis,
-        ).reshape(p, rows, 7)[:, :, self.joints]
+        ).reshape(p, rows, N_DOF)[:, :, self.joints]
         bias = tau[:, 0]
         mass = np.swapaxes(tau[:, 1:] - bias[:, None, :], 1, 2)
         passive = self.model.passive_moments(q_full, qd_full)[:, self.joints]
@@ -278,9 +280,7 @@ def actual_knee_state(
 
 
 def simulate(
-    evaluation: Evaluation,
-    model: LegModel,
-    settings: Settings,
+    program: DesignedProgram,
     scenarios: list[Scenario],
     duration_s: float,
     *,
@@ -295,12 +295,10 @@ def simulate(
 
     Parameters
     ----------
-    evaluation : Evaluation
-        The program.
-    model : LegModel
-        The patient's model (the simulated leg and the corrector's model alike).
-    settings : Settings
-        The program's settings.
+    program : DesignedProgram
+        The designed program (a :class:`~rehabplan.program.Program`, or a design read back by
+        :func:`rehabplan.load_design`): its plan's evaluation, the patient's model (the
+        simulated leg and the corrector's model alike) and its settings.
     scenarios : list[Scenario]
         One run each.
     duration_s : float
@@ -324,11 +322,12 @@ def simulate(
     list[SimulationLog]
     """
     sim = sim or SimulationSettings()
+    evaluation, model, settings = program.designed, program.model, program.settings
     patient = SimulatedPatient(model, evaluation, settings)
     if correctors is None:
-        first = Corrector(evaluation, model, settings, knee=knee, start_s=start_s)
+        first = Corrector(program, knee=knee, start_s=start_s)
         correctors = [first] + [
-            Corrector(evaluation, model, settings, first.online, knee=first.knee, start_s=start_s)
+            Corrector(program, first.online, knee=first.knee, start_s=start_s)
             for _ in scenarios[1:]
         ]
     kin = correctors[0].kinematics
@@ -376,7 +375,7 @@ def simulate(
     for k in range(steps):
         t = start_s + k * sim.dt_s
         torque = np.zeros((p, m))
-        plate = np.zeros((p, 7))
+        plate = np.zeros((p, N_DOF))
         q_full = patient.full(q)
         for i, scenario in enumerate(scenarios):
             if aborted[i] is not None:
