@@ -3,7 +3,7 @@
 The program is the tests' hand-built one (standard adult, hip 0→30°, knee 0→40°, T = 6 s,
 shear limit 66 N; ``tests/test_safety_export.py``): its period is a whole number of 1 kHz
 samples, so ten cycles are exactly 60 s and every cycle repeats the first one's states, which
-the certificate evaluates once (:func:`rehabplan.robot.safety.program_physics`).  It is certified as a
+the certificate evaluates once (:func:`rehabplan.robot.physics.program_physics`).  It is certified as a
 robot program at 1 kHz over ten cycles (``export_robot``: the baseline, measured in the same
 run), then exported with :func:`rehabplan.export.ros.export_ros` (read back, SHA-256 checked,
 re-certified, the certificate's knee shear published, URDF, MCAP).  The ROS writing (URDF,
@@ -50,7 +50,7 @@ from rehabplan.export.urdf import build_urdf  # noqa: E402
 from rehabplan.io.outputs import write_program_outputs  # noqa: E402
 from rehabplan.io.program_folder import load_design  # noqa: E402
 from rehabplan.robot.program import export_robot, read_robot_program  # noqa: E402
-from rehabplan.robot.safety import program_samples  # noqa: E402
+from rehabplan.robot.resampling import program_samples  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "ros.md"
 RATE_HZ = 1000.0

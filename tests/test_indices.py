@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from scipy.special import iv
 
 from rehabplan.errors import ConfigError, ModelError
+from rehabplan.exercise.conventional import straight_leg_raise
 from rehabplan.exercise.indices import (
     cycles_per_session,
     energy_efficiency,
@@ -20,7 +21,7 @@ from rehabplan.exercise.indices import (
     smooth_pieces_rule,
     torque_rate_index,
 )
-from rehabplan.exercise.trajectory import quintic_cycle, straight_leg_raise, uniform_grid
+from rehabplan.exercise.quintic import quintic_cycle, uniform_grid
 
 # ----------------------------------------------------------------------------- jerk
 

@@ -23,7 +23,7 @@ from rehabplan.robot.rate_certificate import (
     export_force,
     first_certified,
 )
-from rehabplan.robot.safety import sample_times
+from rehabplan.robot.resampling import sample_times
 
 
 @pytest.fixture(scope="module")

@@ -31,6 +31,7 @@ from rehabplan.export.ros_cdr import CdrBatch
 from rehabplan.export.ros_messages import definition
 from rehabplan.export.urdf import JOINT_NAMES, build_urdf, quaternion_matrix
 from rehabplan.io.program_folder import LoadedDesign, load_design
+from rehabplan.robot.physics import program_physics
 from rehabplan.robot.program import (
     CSV_FILE,
     DEFAULT_BASE_POSE,
@@ -39,7 +40,7 @@ from rehabplan.robot.program import (
     export_robot,
     read_robot_program,
 )
-from rehabplan.robot.safety import ProgramSamples, program_physics, program_samples
+from rehabplan.robot.resampling import ProgramSamples, program_samples
 
 yourdfpy = pytest.importorskip("yourdfpy")
 mcap_reader = pytest.importorskip("mcap.reader")

@@ -17,11 +17,12 @@ import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError, ModelError, SafetyError
 from rehabplan.evaluation import Context, evaluate_conventional, evaluate_plans
+from rehabplan.exercise.limits import check_limits
 from rehabplan.exercise.plan import Plan
-from rehabplan.exercise.trajectory import check_limits
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.io.program_folder import LoadedDesign, load_design
 from rehabplan.program import Program
+from rehabplan.robot.certificate import ContinuityLimits, Envelope, require_safe
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.robot.program import (
     COLUMNS,
@@ -32,17 +33,8 @@ from rehabplan.robot.program import (
     read_robot_program,
     recertify,
 )
-from rehabplan.robot.safety import (
-    ContinuityLimits,
-    Envelope,
-    ForceProfile,
-    certify,
-    certify_samples,
-    plan_cycle,
-    program_samples,
-    require_safe,
-    sample_times,
-)
+from rehabplan.robot.resampling import ForceProfile, plan_cycle, program_samples, sample_times
+from rehabplan.robot.safety import certify, certify_samples
 from rehabplan.search import SearchResult
 from rehabplan.settings import LimitSettings, Settings
 from rehabplan.units import DEG
@@ -170,7 +162,7 @@ def test_export_corrects_the_samples_where_the_interpolated_force_exceeds_the_li
     loaded: LoadedDesign,
 ) -> None:
     from rehabplan.robot.program import program_force
-    from rehabplan.robot.safety import program_samples, sample_times
+    from rehabplan.robot.resampling import program_samples, sample_times
 
     context = Context.build(loaded.model, loaded.settings)
     t = sample_times(loaded.plan.period, 200.0)

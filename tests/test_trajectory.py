@@ -1,4 +1,4 @@
-"""Tests of rehabplan.exercise.trajectory: closure, continuity, derivatives, extrema, limits, helpers."""
+"""Tests of rehabplan.exercise.quintic, .conventional and .limits: closure, continuity, derivatives, extrema, limits, helpers."""
 
 from __future__ import annotations
 
@@ -10,22 +10,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rehabplan.errors import ConfigError
-from rehabplan.exercise.trajectory import (
+from rehabplan.exercise.conventional import crook_lying_hip_flexion, straight_leg_raise
+from rehabplan.exercise.limits import (
     ANGLE_SCALE_RAD,
     TABLE_I_LIMITS,
     TIME_SCALE_S,
     CycleLimits,
     JointLimit,
-    QuinticCycle,
     Violation,
     check_limits,
-    crook_lying_hip_flexion,
     exact_extrema,
-    quintic_cycle,
     sampled_extrema,
-    straight_leg_raise,
-    uniform_grid,
 )
+from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle, uniform_grid
 
 EPS = np.finfo(float).eps
 

@@ -17,7 +17,8 @@ from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Context
 from rehabplan.exercise.plan import Plan
 from rehabplan.model.passive import PASSIVE_KEYS
-from rehabplan.robot.safety import Envelope, program_samples, sample_times
+from rehabplan.robot.certificate import Envelope
+from rehabplan.robot.resampling import program_samples, sample_times
 from rehabplan.settings import LimitSettings, Settings, UncertaintySettings, settings_from_dict
 from rehabplan.uncertainty.certificate import (
     MODEL_LIMITS,

@@ -9,8 +9,10 @@ from test_safety_export import hand_built_program
 
 from rehabplan.io.files import design_tables
 from rehabplan.report.html import NAMED_UNITS, flatten, split_unit
+from rehabplan.robot.certificate import Envelope
 from rehabplan.robot.program import COLUMNS, UNITS
-from rehabplan.robot.safety import Envelope, ForceProfile, certify
+from rehabplan.robot.resampling import ForceProfile
+from rehabplan.robot.safety import certify
 from rehabplan.units import DEG, UNIT_SUFFIXES, unit_suffix
 
 COUNTS = {"passed", "samples", "at_sample", "violating_samples", "non_finite_samples", "factor"}

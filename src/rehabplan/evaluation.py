@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
+from rehabplan.exercise.conventional import crook_lying_hip_flexion, straight_leg_raise
 from rehabplan.exercise.indices import (
     cycles_per_session,
     energy_efficiency,
@@ -24,17 +25,9 @@ from rehabplan.exercise.indices import (
     smooth_pieces_rule,
     torque_rate_index,
 )
+from rehabplan.exercise.limits import CycleLimits, JointLimit, check_limits
 from rehabplan.exercise.plan import Plan, effective_rom
-from rehabplan.exercise.trajectory import (
-    CycleLimits,
-    JointLimit,
-    QuinticCycle,
-    check_limits,
-    crook_lying_hip_flexion,
-    quintic_cycle,
-    straight_leg_raise,
-    uniform_grid,
-)
+from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle, uniform_grid
 from rehabplan.model.leg import KneeLoad, LegModel
 from rehabplan.model.schema import N_DOF
 from rehabplan.muscles.recruitment import activation_floors
@@ -452,7 +445,7 @@ def _assemble(
     knee-shear and robot-force limits are constraints and the force design is kept; the
     conventional exercise (no robot force) only reports its knee shear.  ``trajectory_margins``
     and ``trajectory_scales`` are its path limits' margins and normalisations by name
-    (:class:`~rehabplan.exercise.trajectory.LimitReport`)."""
+    (:class:`~rehabplan.exercise.limits.LimitReport`)."""
     q, qd, qdd, qddd = motion
     s = context.settings
     forces = design.muscles.forces

@@ -3,7 +3,7 @@
 Every index here is a pure function of arrays (plus, for the jerk, the analytic path) and is
 vectorised over leading batch dimensions. Sampled quantities are arrays ``(..., N, channels)``
 on the uniform, endpoint-excluded grid of one cycle (see
-:func:`rehabplan.exercise.trajectory.uniform_grid`); their integrals are periodic trapezoid sums,
+:func:`rehabplan.exercise.quintic.uniform_grid`); their integrals are periodic trapezoid sums,
 ``(T / N) * sum``, which are spectrally accurate for smooth periodic integrands and second-order
 accurate for integrands with kinks (the ``|.|`` of eq. 12-13).  The torque rate is not
 sampled on that grid: it is integrated by Gauss-Legendre on the smooth pieces of the cycle
@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.exercise.trajectory import QuinticCycle
+from rehabplan.exercise.quintic import QuinticCycle
 
 FloatArray = NDArray[np.float64]
 
@@ -95,7 +95,7 @@ def grid_step(t: ArrayLike, period: ArrayLike, n_samples: int) -> FloatArray:
     if not np.all(np.abs(times - expected) <= _GRID_RTOL * np.asarray(period_s)[..., None]):
         raise ConfigError(
             "t must be a uniform grid over exactly one period, t0 + k*period/N for "
-            "k = 0..N-1 (endpoint excluded; see rehabplan.exercise.trajectory.uniform_grid)"
+            "k = 0..N-1 (endpoint excluded; see rehabplan.exercise.quintic.uniform_grid)"
         )
     return step[..., 0]
 

@@ -37,7 +37,7 @@ and re-certified against the design; with either, the robot program is first cer
 at them (:func:`~rehabplan.robot.program.export_robot`, defaults 200 Hz and the default base
 pose) and written with the ROS files.  Every file is written all-or-nothing.  The joint states
 are the plan at the file's times, exactly as the certificate recomputes them; the knee shear is
-the one the certificate checked at those samples (:attr:`~rehabplan.robot.safety.Certificate.physics`),
+the one the certificate checked at those samples (:attr:`~rehabplan.robot.certificate.Certificate.physics`),
 not computed a second time.
 
 Messages are encoded by :class:`~rehabplan.export.ros_cdr.CdrBatch` (the bytes of
@@ -64,6 +64,7 @@ from rehabplan.export.urdf import BASE, JOINT_NAMES, LegUrdf, build_urdf
 from rehabplan.io.files import atomic_directory
 from rehabplan.io.program_folder import PROGRAM_FILE, LoadedDesign
 from rehabplan.model.schema import N_DOF
+from rehabplan.robot.certificate import Certificate, require_safe
 from rehabplan.robot.program import (
     CSV_FILE,
     DEFAULT_BASE_POSE,
@@ -74,7 +75,7 @@ from rehabplan.robot.program import (
     read_robot_program,
     recertify,
 )
-from rehabplan.robot.safety import Certificate, program_samples, require_safe
+from rehabplan.robot.resampling import program_samples
 
 URDF_FILE = "leg.urdf"
 MCAP_FILE = "program.mcap"

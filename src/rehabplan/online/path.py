@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.exercise.trajectory import QuinticCycle
+from rehabplan.exercise.quintic import QuinticCycle
 
 CHECK_POINTS = 49
 """Samples of ``s`` on which a piece's limits are checked."""

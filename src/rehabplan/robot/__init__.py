@@ -2,7 +2,7 @@
 certificate of what it plays and the robot program file (``robot_program.csv``/``.json``).
 
 :mod:`~rehabplan.robot.force_design` is a stage of the evaluation; :mod:`~rehabplan.robot.safety`
-and :mod:`~rehabplan.robot.program` start from a designed program.  The modules are imported by
+(with its records in ``certificate``, ``resampling`` and ``physics``) and :mod:`~rehabplan.robot.program` start from a designed program.  The modules are imported by
 their paths (this package imports nothing, so that the evaluation may use the force design
 while the certificate uses the evaluation).
 """

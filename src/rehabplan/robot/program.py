@@ -42,16 +42,10 @@ from rehabplan.errors import ConfigError, SafetyError
 from rehabplan.evaluation import Context
 from rehabplan.io.files import atomic_directory, write_csv, write_json
 from rehabplan.io.program_folder import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
+from rehabplan.robot.certificate import Certificate, ContinuityLimits, Envelope, require_safe
 from rehabplan.robot.rate_certificate import export_force
-from rehabplan.robot.safety import (
-    Certificate,
-    ContinuityLimits,
-    Envelope,
-    certify_samples,
-    program_samples,
-    require_safe,
-    sample_times,
-)
+from rehabplan.robot.resampling import program_samples, sample_times
+from rehabplan.robot.safety import certify_samples
 from rehabplan.units import DEG, unit_suffix
 
 SCHEMA_VERSION = 1

@@ -51,19 +51,11 @@ from rehabplan.errors import ModelError
 from rehabplan.evaluation import Context, Evaluation
 from rehabplan.exercise.plan import Plan
 from rehabplan.model.leg import LegModel
+from rehabplan.robot.certificate import Certificate, Envelope, limit_check
 from rehabplan.robot.force_design import design_force
-from rehabplan.robot.safety import (
-    Certificate,
-    Envelope,
-    ForceProfile,
-    Physics,
-    ProgramSamples,
-    certify_samples,
-    limit_check,
-    program_physics,
-    program_samples,
-    sample_times,
-)
+from rehabplan.robot.physics import Physics, program_physics
+from rehabplan.robot.resampling import ForceProfile, ProgramSamples, program_samples, sample_times
+from rehabplan.robot.safety import certify_samples
 from rehabplan.settings import Settings
 
 EXPORT_CORRECTION_N = 5.0
@@ -121,7 +113,7 @@ def export_force(
     """(n, 3) robot force (N, pelvis frame) the export plays at times ``t`` (s), and (n,) the
     knee-shear excess (N) of the interpolated force before its correction.
 
-    The design's force interpolated there (:class:`~rehabplan.robot.safety.ForceProfile`).  Where the
+    The design's force interpolated there (:class:`~rehabplan.robot.resampling.ForceProfile`).  Where the
     muscles redistribute between two design samples, a blend of two admissible forces can
     exceed the knee-shear limit; at such a sample (excess at most :data:`EXPORT_CORRECTION_N`)
     the design's own force correction is run with no margin, which brings it to the limit.

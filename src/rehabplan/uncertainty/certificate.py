@@ -26,14 +26,10 @@ from rehabplan.errors import ConfigError, RehabPlanError
 from rehabplan.evaluation import Context
 from rehabplan.io.program_folder import LoadedDesign
 from rehabplan.model.leg import LegModel, MotionGeometry
+from rehabplan.robot.certificate import Envelope
 from rehabplan.robot.program import program_force
-from rehabplan.robot.safety import (
-    Envelope,
-    ProgramSamples,
-    certify_samples,
-    program_samples,
-    sample_times,
-)
+from rehabplan.robot.resampling import ProgramSamples, program_samples, sample_times
+from rehabplan.robot.safety import certify_samples
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.sampling import SLICES, Spreads, draw, perturbed_model, spreads
 

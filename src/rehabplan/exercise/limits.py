@@ -1,0 +1,348 @@
+"""Exact range-of-motion, speed and timing checks of quintic cycles (paper Table I).
+
+The angle range and peak speed of each joint come from the roots of the path's next
+derivative (:func:`exact_extrema`), so a limit crossed between samples is still found; each
+limit's margin, name (ending in its unit) and violation scale form a :class:`LimitReport`.
+
+Units are SI: rad, rad/s, s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rehabplan.errors import ConfigError
+from rehabplan.exercise.quintic import (
+    FALLING_FACTORIALS,
+    FloatArray,
+    QuinticCycle,
+    expansion_derivative,
+    finite_array,
+    uniform_grid,
+)
+from rehabplan.settings import LimitSettings
+from rehabplan.units import DEG
+
+# Polynomial coefficients below this fraction of the largest are dropped before root finding;
+# on s in [0, 1] that changes the polynomial by at most this fraction of its scale.
+_DEGREE_RTOL = 1e-12
+
+
+# ---------------------------------------------------------------------------------------------
+# extrema
+
+
+@dataclass(frozen=True, eq=False)
+class CycleExtrema:
+    """Range of each joint's angle and peak speed over one cycle.
+
+    Attributes
+    ----------
+    angle_min_rad, angle_max_rad : ndarray, shape (*batch, m)
+        Smallest and largest joint angle, rad.
+    speed_max_rad_s : ndarray, shape (*batch, m)
+        Largest ``|d theta / dt|``, rad/s.
+    """
+
+    angle_min_rad: FloatArray
+    angle_max_rad: FloatArray
+    speed_max_rad_s: FloatArray
+
+
+def exact_extrema(cycle: QuinticCycle) -> CycleExtrema:
+    """Exact angle range and peak speed from the roots of the next derivative.
+
+    In each section the angle is a quintic and the velocity a quartic in ``s``; their extrema
+    lie at the section ends or at real roots in [0, 1] of the velocity (quartic) and the
+    acceleration (cubic) respectively. Roots come from batched companion-matrix eigenvalues.
+    The real parts of all roots, clipped to [0, 1], are evaluated on the path itself, so a
+    spurious candidate never inflates the result and the result never exceeds the true
+    extremum (up to rounding).
+
+    Parameters
+    ----------
+    cycle : QuinticCycle
+
+    Returns
+    -------
+    CycleExtrema
+    """
+    durations = cycle.durations[..., None]
+    coeffs = cycle.coeffs[..., None, :, :]
+    from_start = cycle.coeffs[..., 0, :]  # (*batch, m, 2, 6)
+    angle_s = _with_ends(_root_candidates(from_start[..., 1:] * FALLING_FACTORIALS[1, 1:]))
+    speed_s = _with_ends(_root_candidates(from_start[..., 2:] * FALLING_FACTORIALS[2, 2:]))
+    angle = expansion_derivative(coeffs, angle_s, durations, 0)
+    speed = np.abs(expansion_derivative(coeffs, speed_s, durations, 1))
+    return CycleExtrema(
+        angle_min_rad=angle.min(axis=(-2, -1)),
+        angle_max_rad=angle.max(axis=(-2, -1)),
+        speed_max_rad_s=speed.max(axis=(-2, -1)),
+    )
+
+
+def sampled_extrema(cycle: QuinticCycle, samples_per_cycle: int = 4096) -> CycleExtrema:
+    """Angle range and peak speed on a dense uniform grid (cross-check of :func:`exact_extrema`).
+
+    Parameters
+    ----------
+    cycle : QuinticCycle
+    samples_per_cycle : int, optional
+        Grid size over one cycle (default 4096).
+
+    Returns
+    -------
+    CycleExtrema
+        Grid extrema; they under-estimate the exact range and peak speed by at most
+        ``h^2/8`` times the largest second derivative of the quantity (``h`` the grid step).
+    """
+    q, qd = cycle.sample(uniform_grid(cycle.period, samples_per_cycle), order=1)
+    return CycleExtrema(
+        angle_min_rad=q.min(axis=-2),
+        angle_max_rad=q.max(axis=-2),
+        speed_max_rad_s=np.abs(qd).max(axis=-2),
+    )
+
+
+def _with_ends(candidates: FloatArray) -> FloatArray:
+    ends = np.broadcast_to([0.0, 1.0], candidates.shape[:-1] + (2,))
+    return np.concatenate([candidates, ends], axis=-1)
+
+
+def _root_candidates(coeffs: FloatArray) -> FloatArray:
+    """Candidate points in [0, 1]: real parts of all roots of each polynomial, clipped.
+
+    ``coeffs`` (..., n+1) are ascending; the result is (..., n). Leading coefficients below
+    ``_DEGREE_RTOL`` of the polynomial's largest are dropped first (polynomials of lower
+    effective degree pad their candidates with 0, a harmless extra point).
+    """
+    n = coeffs.shape[-1] - 1
+    flat = coeffs.reshape(-1, n + 1)
+    magnitude = np.abs(flat)
+    significant = magnitude > _DEGREE_RTOL * magnitude.max(axis=-1, keepdims=True)
+    degree = np.where(significant.any(axis=-1), n - np.argmax(significant[:, ::-1], axis=-1), 0)
+    candidates = np.zeros((flat.shape[0], n))
+    for d in range(1, n + 1):
+        rows = degree == d
+        if np.any(rows):
+            candidates[rows, :d] = _companion_roots(flat[rows, : d + 1]).real
+    return np.clip(candidates, 0.0, 1.0).reshape(coeffs.shape[:-1] + (n,))
+
+
+def _companion_roots(coeffs: FloatArray) -> NDArray[np.complex128]:
+    """All roots of polynomials (rows, d+1) with nonzero leading coefficient, batched."""
+    d = coeffs.shape[-1] - 1
+    companion = np.zeros((coeffs.shape[0], d, d))
+    companion[:, np.arange(1, d), np.arange(d - 1)] = 1.0
+    companion[:, :, -1] = -coeffs[:, :-1] / coeffs[:, -1:]
+    return np.linalg.eigvals(companion).astype(np.complex128, copy=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# limits
+
+
+@dataclass(frozen=True)
+class JointLimit:
+    """Range of motion and speed limit of one exercised joint (SI units).
+
+    Attributes
+    ----------
+    name : str
+        Joint name used in constraint names, e.g. ``"hip_flexion"``.
+    angle_low_rad, angle_high_rad : float
+        Allowed angle range, rad (inclusive).
+    speed_max_rad_s : float
+        Largest allowed ``|d theta / dt|``, rad/s; > 0.
+    """
+
+    name: str
+    angle_low_rad: float
+    angle_high_rad: float
+    speed_max_rad_s: float
+
+    def __post_init__(self) -> None:
+        fields = {
+            "angle_low_rad": self.angle_low_rad,
+            "angle_high_rad": self.angle_high_rad,
+            "speed_max_rad_s": self.speed_max_rad_s,
+        }
+        for field_name, value in fields.items():
+            finite_array(value, f"{self.name}.{field_name}")
+        if not self.angle_low_rad < self.angle_high_rad:
+            raise ConfigError(
+                f"{self.name}: angle_low_rad must be < angle_high_rad; got "
+                f"{self.angle_low_rad!r} >= {self.angle_high_rad!r}"
+            )
+        if not self.speed_max_rad_s > 0.0:
+            raise ConfigError(
+                f"{self.name}.speed_max_rad_s must be > 0 rad/s; got {self.speed_max_rad_s!r}"
+            )
+
+
+@dataclass(frozen=True)
+class CycleLimits:
+    """Limits on a cycle: one :class:`JointLimit` per exercised joint, and the longest period.
+
+    Attributes
+    ----------
+    joints : tuple of JointLimit
+        In the joint order of the cycles they check.
+    period_max_s : float
+        Longest allowed period, s (inclusive); > 0.
+    """
+
+    joints: tuple[JointLimit, ...]
+    period_max_s: float
+
+    def __post_init__(self) -> None:
+        if not self.joints:
+            raise ConfigError("joints must hold at least one JointLimit")
+        if not float(finite_array(self.period_max_s, "period_max_s")) > 0.0:
+            raise ConfigError(f"period_max_s must be > 0 s; got {self.period_max_s!r}")
+
+
+ANGLE_SCALE_RAD = 1.0
+"""Normalisation of an angle-range excess in the violation sum (rad)."""
+TIME_SCALE_S = 1.0
+"""Normalisation of a timing excess (t1, the period) in the violation sum (s)."""
+
+_TABLE_I = LimitSettings()
+#: Paper Table I, from the settings' defaults (:class:`~rehabplan.settings.LimitSettings`, the
+#: one place of its values): hip flexion 0..90 deg (the paper's -90..0 with our sign, positive =
+#: flexion), knee flexion 0..130 deg, |velocity| <= 180 deg/s, 0 < T <= 10 s; order (hip, knee).
+TABLE_I_LIMITS = CycleLimits(
+    joints=tuple(
+        JointLimit(name, low * DEG, high * DEG, _TABLE_I.max_speed_deg_s * DEG)
+        for name, (low, high) in _TABLE_I.rom_deg.items()
+    ),
+    period_max_s=_TABLE_I.max_period_s,
+)
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One unmet constraint.
+
+    Attributes
+    ----------
+    name : str
+        Constraint name, ending in its unit (e.g. ``"knee_flexion.speed_max_rad_s"``).
+    excess : float
+        By how much the constraint is exceeded, in its unit (> 0).
+    """
+
+    name: str
+    excess: float
+
+
+@dataclass(frozen=True, eq=False)
+class LimitReport:
+    """Margins of every limit for a batch of plans.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Constraint names, each ending in its unit: per joint ``angle_low_rad``,
+        ``angle_high_rad``, ``speed_max_rad_s``, ``t1_low_s`` (t1 > 0), ``t1_high_s``
+        (t1 < T), then ``period_low_s`` (T > 0) and ``period_high_s`` (T <= T_max).
+    margins : ndarray, shape (*batch, n_constraints)
+        Distance to each limit in the constraint's unit; >= 0 means satisfied. The strict
+        constraints (t1 > 0, t1 < T, T > 0) always have positive margins because
+        :func:`quintic_cycle` refuses plans that break them.
+    scales : tuple of float
+        Each constraint's normalisation in the violation sum, in its unit, carried with the
+        constraint: :data:`ANGLE_SCALE_RAD` for the angles, the joint's own speed limit for its
+        speed (rad/s), :data:`TIME_SCALE_S` for the times.
+    """
+
+    names: tuple[str, ...]
+    margins: FloatArray
+    scales: tuple[float, ...]
+
+    @property
+    def feasible(self) -> NDArray[np.bool_]:
+        """Whether each plan meets every limit, shape (*batch,)."""
+        return np.all(self.margins >= 0.0, axis=-1)
+
+    def violations(self, plan: int | tuple[int, ...] = ()) -> tuple[Violation, ...]:
+        """Unmet constraints of one plan, in constraint order.
+
+        Parameters
+        ----------
+        plan : int or tuple of int, optional
+            Index of the plan in the batch (default ``()``, the single plan of an unbatched
+            cycle).
+        """
+        margins = self.margins[plan]
+        if margins.shape != (len(self.names),):
+            raise ConfigError(
+                f"plan must index one plan of batch shape {self.margins.shape[:-1]}; got {plan!r}"
+            )
+        return tuple(
+            Violation(name, float(-margin))
+            for name, margin in zip(self.names, margins)
+            if margin < 0.0
+        )
+
+
+def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> LimitReport:
+    """Check the range of motion, speed and timing limits of a batch of plans exactly.
+
+    Angle range and peak speed come from :func:`exact_extrema` (between knots too, not only
+    at them).
+
+    Parameters
+    ----------
+    cycle : QuinticCycle
+        Plans with m exercised joints.
+    limits : CycleLimits, optional
+        One JointLimit per joint, in the cycle's joint order (default: paper Table I for
+        (hip flexion, knee flexion)).
+
+    Returns
+    -------
+    LimitReport
+    """
+    if len(limits.joints) != cycle.n_joints:
+        raise ConfigError(
+            f"limits.joints must hold one JointLimit per exercised joint ({cycle.n_joints}); "
+            f"got {len(limits.joints)}"
+        )
+    extrema = exact_extrema(cycle)
+    low = np.array([joint.angle_low_rad for joint in limits.joints])
+    high = np.array([joint.angle_high_rad for joint in limits.joints])
+    speed = np.array([joint.speed_max_rad_s for joint in limits.joints])
+    per_joint = np.stack(
+        [
+            extrema.angle_min_rad - low,
+            high - extrema.angle_max_rad,
+            speed - extrema.speed_max_rad_s,
+            cycle.t1,
+            cycle.period[..., None] - cycle.t1,
+        ],
+        axis=-1,
+    )  # (*batch, m, 5)
+    timing = np.stack([cycle.period, limits.period_max_s - cycle.period], axis=-1)
+    margins = np.concatenate([per_joint.reshape(cycle.batch_shape + (-1,)), timing], axis=-1)
+    suffixes = ("angle_low_rad", "angle_high_rad", "speed_max_rad_s", "t1_low_s", "t1_high_s")
+    names = tuple(f"{joint.name}.{suffix}" for joint in limits.joints for suffix in suffixes)
+    scales = tuple(
+        scale
+        for joint in limits.joints
+        for scale in (
+            ANGLE_SCALE_RAD,
+            ANGLE_SCALE_RAD,
+            joint.speed_max_rad_s,
+            TIME_SCALE_S,
+            TIME_SCALE_S,
+        )
+    )
+    return LimitReport(
+        names=names + ("period_low_s", "period_high_s"),
+        margins=margins,
+        scales=scales + (TIME_SCALE_S, TIME_SCALE_S),
+    )
