@@ -40,8 +40,8 @@ from rehabplan.online import (
     plan_stop,
     simulate,
 )
+from rehabplan.online.correction import min_norm_step, relaxed_hold_force
 from rehabplan.online.corrector import STOPPING
-from rehabplan.online.shear import min_norm_step, relaxed_hold_force
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG

@@ -10,21 +10,20 @@ forward dynamics of the same leg model under a :func:`make_scenario` scenario.
 
 from __future__ import annotations
 
+from rehabplan.online.correction import (
+    ForceCorrection,
+    HoldForce,
+    correct_force,
+    relaxed_hold_force,
+)
 from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
 from rehabplan.online.kinematics import FootKinematics, IKResult
+from rehabplan.online.knee_model import KneeShearModel, KneeState
+from rehabplan.online.knee_table import KneeTable
 from rehabplan.online.path import PathLimits, ProgramPath, Segment, plan_blend, plan_stop
 from rehabplan.online.patient_sim import SimulatedPatient, SimulationLog, simulate
 from rehabplan.online.scenarios import SCENARIOS, Kind, Scenario, SensorFault, make_scenario
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
-from rehabplan.online.shear import (
-    ForceCorrection,
-    HoldForce,
-    KneeShearModel,
-    KneeState,
-    KneeTable,
-    correct_force,
-    relaxed_hold_force,
-)
 
 __all__ = [
     "SCENARIOS",

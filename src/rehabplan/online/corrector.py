@@ -25,7 +25,7 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    to it for which the model-predicted knee shear is within ``knee_shear_N`` (aiming at
    ``knee_shear_N − shear_margin_N``) both in the measured state and in the commanded state
    (each with the commanded acceleration), by the knee model's force slope
-   (:func:`~rehabplan.online.shear.correct_force`).  Without them a leg
+   (:func:`~rehabplan.online.correction.correct_force`).  Without them a leg
    lagging its target by under a degree carried 2 N·m of plate moment that the certificate
    did not see, and the simulated shear ran 9 N over the certified one.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other
@@ -40,7 +40,7 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    rest within the speed and acceleration limits, at the minimum-jerk stopping point of the
    last estimated angles (so a leg pushed away is not pulled back), with the added force
    ramped linearly from the last command's to the **relaxed leg's hold** at that point
-   (:func:`~rehabplan.online.shear.relaxed_hold_force`: the force and foot-plate moment that
+   (:func:`~rehabplan.online.correction.relaxed_hold_force`: the force and foot-plate moment that
    carry the exercised DOFs once the patient's muscles have faded out, with the least knee
    shear), then holding there for ``hold_s``, then **lowering** the leg along a rest-to-rest
    quintic at ``descent_speed_deg_s`` toward the exercise's start posture on the bed, as far
@@ -67,7 +67,10 @@ from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Evaluation
 from rehabplan.exercise.plan import effective_rom
 from rehabplan.model.schema import N_DOF
+from rehabplan.online.correction import HoldForce, correct_force, relaxed_hold_force
 from rehabplan.online.kinematics import FootKinematics
+from rehabplan.online.knee_model import KneeShearModel
+from rehabplan.online.knee_table import KneeTable
 from rehabplan.online.path import (
     SAMPLING_MARGIN,
     PathLimits,
@@ -79,13 +82,6 @@ from rehabplan.online.path import (
     plan_stop,
 )
 from rehabplan.online.settings import OnlineSettings
-from rehabplan.online.shear import (
-    HoldForce,
-    KneeShearModel,
-    KneeTable,
-    correct_force,
-    relaxed_hold_force,
-)
 from rehabplan.program import DesignedProgram
 from rehabplan.units import DEG
 

@@ -42,9 +42,9 @@ from rehabplan.evaluation import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
 from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
+from rehabplan.online.knee_model import KneeShearModel, KneeState
 from rehabplan.online.scenarios import Scenario
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
-from rehabplan.online.shear import KneeShearModel, KneeState
 from rehabplan.program import DesignedProgram
 from rehabplan.settings import Settings
 
