@@ -157,3 +157,23 @@ def test_a_rejected_plans_violation_is_normalised_by_each_limits_own_scale(
     speed = settings.limits.max_speed_deg_s * DEG
     expected = -failed["hip_flexion.angle_high_rad"] - failed["hip_flexion.speed_max_rad_s"] / speed
     assert rejected.violation == pytest.approx(expected, rel=1e-12)
+
+
+def test_constraint_records_bind_where_the_load_peaks(
+    standard_model: rp.LegModel, conventional
+) -> None:
+    """The records of the evaluation: the violation is their normalised sum, the reserve and
+    residual records point at their worst sample, and the margins dict reads the records."""
+    records = {c.name: c for c in conventional.constraints}
+    assert "knee_shear_N" not in records  # reported, not constrained, without the robot
+    assert conventional.margins == {c.name: c.margin for c in conventional.constraints}
+    assert conventional.violation == pytest.approx(
+        sum(c.violation for c in conventional.constraints), rel=1e-12
+    )
+    reserve = records["reserve_torque_N_m"]
+    peaks = np.abs(conventional.reserve_torque).max(axis=1)
+    assert reserve.where is not None
+    t, i = reserve.where
+    assert reserve.value == peaks.max() == peaks[i] and t == conventional.time_s[i]
+    assert reserve.margin == reserve.limit - reserve.value
+    assert records["muscle_torque_residual_N_m"].limit == 0.0

@@ -312,11 +312,17 @@ def test_report_content(design_folder: Path, program: Program) -> None:
         row = re.search(rf"<tr><td>{split_unit(key)[0]}</td>(.*?)</tr>", text).group(1)
         cells = re.findall(r"<td[^>]*>([^<]*)</td>", row)
         assert cells[:2] == [f"{table['designed'][key]:.4g}", f"{table['conventional'][key]:.4g}"]
-    # margins in degrees at the edge: the hip's upper angle margin
-    margin = program.designed.margins["hip_flexion.angle_high_rad"] / DEG
-    assert (
-        f'<tr><td>hip_flexion.angle_high</td><td class="num">{margin:.4g}</td><td>deg</td>' in text
-    )
+    # each constraint's record in degrees at the edge: the hip's upper angle (exact between
+    # samples: no time) and the reserve torque (at its worst sample's time)
+    (hip,) = (c for c in program.designed.constraints if c.name == "hip_flexion.angle_high_rad")
+    values = (hip.value / DEG, hip.limit / DEG, hip.margin / DEG)
+    cells = "".join(f'<td class="num">{v:.4g}</td>' for v in values)
+    assert f'<tr><td>hip_flexion.angle_high</td>{cells}<td>deg</td><td class="num">–</td>' in text
+    (reserve,) = (c for c in program.designed.constraints if c.name == "reserve_torque_N_m")
+    assert reserve.where is not None
+    row = re.search(r"<tr><td>reserve_torque</td>(.*?)</tr>", text).group(1)
+    cells = re.findall(r"<td[^>]*>([^<]*)</td>", row)
+    assert cells[3:5] == ["N·m", f"{reserve.where[0]:.4g}"]
 
 
 def test_report_shows_an_escaped_certificate(program: Program, tmp_path: Path) -> None:

@@ -469,6 +469,30 @@ def test_each_limit_carries_its_violation_scale() -> None:
     assert others == {ANGLE_SCALE_RAD} == {TIME_SCALE_S}
 
 
+def test_constraint_records_carry_the_exact_margins() -> None:
+    """Each record's margin is the report's, bit for bit, with its value, limit and sense."""
+    cycle = quintic_cycle([0.0, 0.0], [[1.0, 1.0], [1.8, 1.0]], [2.0, 2.0], 0.0, 0.0, 4.0)
+    report = check_limits(cycle)
+    for plan in range(2):
+        records = report.constraints(plan)
+        assert [c.name for c in records] == list(report.names)
+        assert [c.margin for c in records] == report.margins[plan].tolist()
+        assert [c.scale for c in records] == list(report.scales)
+        assert all(c.where is None and c.name.endswith(c.unit) for c in records)
+    named = {c.name: c for c in report.constraints(1)}
+    high = named["hip_flexion.angle_high_rad"]
+    assert high.upper and high.limit == pytest.approx(np.pi / 2)
+    assert high.value == pytest.approx(1.8, abs=1e-12)  # the peak of a rest-to-rest quintic
+    assert high.violation == pytest.approx((1.8 - np.pi / 2) / ANGLE_SCALE_RAD, abs=1e-12)
+    low = named["hip_flexion.t1_low_s"]
+    assert not low.upper and (low.value, low.limit, low.margin) == (2.0, 0.0, 2.0)
+    assert (
+        named["period_high_s"].unit == "s" and named["hip_flexion.speed_max_rad_s"].unit == "rad_s"
+    )
+    with pytest.raises(ConfigError, match="plan must index one plan"):
+        report.constraints()
+
+
 def test_batched_report_indexes_plans() -> None:
     cycle = quintic_cycle([0.0, 0.0], [[1.0, 1.0], [1.8, 1.0]], [2.0, 2.0], 0.0, 0.0, 4.0)
     report = check_limits(cycle)

@@ -10,7 +10,7 @@ raise goes through the same path with its own motion and no robot force.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from rehabplan.exercise.indices import (
     smooth_pieces_rule,
     torque_rate_index,
 )
-from rehabplan.exercise.limits import CycleLimits, JointLimit, check_limits
+from rehabplan.exercise.limits import Constraint, CycleLimits, JointLimit, check_limits
 from rehabplan.exercise.plan import Plan, effective_rom
 from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle, uniform_grid
 from rehabplan.model.leg import KneeLoad, LegModel
@@ -93,8 +93,9 @@ class Evaluation:
     ``qd``, ``qdd``, ``qddd`` (N, 7) rad…rad/s³; ``torques`` (N, 7) joint torques with the
     robot's force (N·m); ``passive`` (N, 7) N·m; ``f_ext`` and ``foot_point`` (N, 3) pelvis
     frame (N, m); ``muscle_forces`` (N, 27) N; ``residual_torque`` (N, 7) N·m the muscles could
-    not supply; ``reserve_torque`` (N, 7) N·m from reserve actuators; ``knee`` the knee load; ``margins`` each constraint's minimum margin over the
-    cycle (≥ 0 satisfied, in the unit its name ends with).
+    not supply; ``reserve_torque`` (N, 7) N·m from reserve actuators; ``knee`` the knee load; ``constraints`` every limit's record
+    (:class:`~rehabplan.exercise.limits.Constraint`: value, limit, scale, unit, where it binds),
+    whose ``violation`` terms sum to ``violation``.
     """
 
     name: str
@@ -117,7 +118,7 @@ class Evaluation:
     knee: KneeLoad
     design: ForceDesign | None
     indices: Indices
-    margins: dict[str, float] = field(default_factory=dict)
+    constraints: tuple[Constraint, ...] = ()
     violation: float = 0.0
 
     @property
@@ -125,9 +126,14 @@ class Evaluation:
         """Every constraint met at every sample."""
         return self.violation == 0.0
 
+    @property
+    def margins(self) -> dict[str, float]:
+        """Each constraint's name → its margin (≥ 0 satisfied, in the unit its name ends with)."""
+        return {c.name: c.margin for c in self.constraints}
+
     def failed_constraints(self) -> dict[str, float]:
         """Constraints with a negative margin → their margin."""
-        return {k: v for k, v in self.margins.items() if v < 0.0}
+        return _failed(self.constraints)
 
 
 @dataclass(frozen=True)
@@ -279,8 +285,13 @@ def _torque_rate_rule(
     return torque_rate_index(rule.weights, rate)
 
 
-def _violation(margins: dict[str, float], scales: dict[str, float]) -> float:
-    return float(sum(max(0.0, -v) / scales[k] for k, v in margins.items()))
+def _violation(constraints: tuple[Constraint, ...]) -> float:
+    """Normalised violation sum of ``constraints`` (0 when every one is met)."""
+    return float(sum(c.violation for c in constraints))
+
+
+def _failed(constraints: tuple[Constraint, ...]) -> dict[str, float]:
+    return {c.name: c.margin for c in constraints if c.margin < 0.0}
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,15 +304,15 @@ class Rejection:
     reason : str
         ``"path limits"`` (range, speed or timing) or ``"torque capacity"`` (the muscles
         certainly cannot supply the torques at some frame).
-    margins : dict[str, float]
-        Constraint margins known at rejection (negative = violated).
+    constraints : tuple[Constraint, ...]
+        The constraints known at rejection (a negative margin = violated).
     violation : float
         Normalised violation sum (> 0).
     """
 
     plan: Plan
     reason: str
-    margins: dict[str, float]
+    constraints: tuple[Constraint, ...]
     violation: float
 
     @property
@@ -309,9 +320,14 @@ class Rejection:
         """Always False."""
         return False
 
+    @property
+    def margins(self) -> dict[str, float]:
+        """Each known constraint's name → its margin (negative = violated)."""
+        return {c.name: c.margin for c in self.constraints}
+
     def failed_constraints(self) -> dict[str, float]:
         """Constraints with a negative margin → their margin."""
-        return {k: v for k, v in self.margins.items() if v < 0.0}
+        return _failed(self.constraints)
 
 
 def evaluate_plans(
@@ -333,12 +349,11 @@ def evaluate_plans(
         return []
     cycle = _cycle_of(plans, context)
     report = check_limits(cycle, context.limits)
-    scales = dict(zip(report.names, report.scales))
-    margins = [dict(zip(report.names, row)) for row in report.margins]
+    paths = [report.constraints(i) for i in range(len(plans))]
     results: list[Evaluation | Rejection | None] = [
         None
         if report.feasible[i]
-        else Rejection(plan, "path limits", margins[i], _violation(margins[i], scales))
+        else Rejection(plan, "path limits", paths[i], _violation(paths[i]))
         for i, plan in enumerate(plans)
     ]
     ok = np.flatnonzero(report.feasible)
@@ -362,13 +377,11 @@ def evaluate_plans(
     excess = torque_capacity_excess(analysis, context.muscles, f0).reshape(p, n).max(axis=1)
     kept = np.flatnonzero(excess == 0.0)
     for j in np.flatnonzero(excess > 0.0):
-        marg = margins[ok[j]] | {"muscle_torque_capacity_N_m": -float(excess[j])}
-        results[ok[j]] = Rejection(
-            sub[j],
-            "torque capacity",
-            marg,
-            _violation(margins[ok[j]], scales) + excess[j] / TORQUE_SCALE_N_M,
+        capacity = Constraint(
+            "muscle_torque_capacity_N_m", float(excess[j]), 0.0, TORQUE_SCALE_N_M, "N_m"
         )
+        known = paths[ok[j]] + (capacity,)
+        results[ok[j]] = Rejection(sub[j], "torque capacity", known, _violation(known))
     if kept.size:
         rows = (kept[:, None] * n + np.arange(n)).ravel()
         part = analysis.take(rows)
@@ -397,8 +410,7 @@ def evaluate_plans(
                 part.take(frames),
                 design.take(frames),
                 context,
-                margins[ok[j]],
-                scales,
+                paths[ok[j]],
                 float(e_tau[k]),
                 robot=True,
             )
@@ -433,8 +445,7 @@ def _assemble(
     analysis,
     design,
     context,
-    trajectory_margins,
-    trajectory_scales,
+    path_constraints,
     e_tau,
     *,
     robot: bool,
@@ -443,9 +454,9 @@ def _assemble(
 
     ``robot`` says whether the robot's force was designed for it (a searched plan): then the
     knee-shear and robot-force limits are constraints and the force design is kept; the
-    conventional exercise (no robot force) only reports its knee shear.  ``trajectory_margins``
-    and ``trajectory_scales`` are its path limits' margins and normalisations by name
-    (:class:`~rehabplan.exercise.limits.LimitReport`)."""
+    conventional exercise (no robot force) only reports its knee shear.  ``path_constraints``
+    are its path limits (:meth:`~rehabplan.exercise.limits.LimitReport.constraints`); the
+    reserve-torque and muscle-residual constraints follow the robot's."""
     q, qd, qdd, qddd = motion
     s = context.settings
     forces = design.muscles.forces
@@ -455,23 +466,49 @@ def _assemble(
     period = float(cycle.period)
     indices = _indices(cycle, t, period, torques, qd, forces, arms, context, e_tau)
     residual = design.muscles.residual_torque
-    margins = dict(trajectory_margins)
+    constraints = path_constraints
     if robot:
-        margins["knee_shear_N"] = float(np.min(s.limits.knee_shear_N - knee.shear_magnitude_N))
-        margins["robot_force_N"] = float(np.min(design.force_margin_N))
-    margins["reserve_torque_N_m"] = float(
-        s.muscles.reserve_max_N_m - np.abs(design.muscles.reserve_torque).max()
+        shear = knee.shear_magnitude_N
+        i = int(np.argmax(shear))
+        force = np.linalg.norm(f_ext, axis=1)
+        k = int(np.argmax(force))
+        constraints += (
+            Constraint(
+                "knee_shear_N",
+                float(shear[i]),
+                s.limits.knee_shear_N,
+                s.limits.knee_shear_N,
+                "N",
+                (float(t[i]), i),
+            ),
+            Constraint(
+                "robot_force_N",
+                float(force[k]),
+                s.robot.max_force_N,
+                s.robot.max_force_N,
+                "N",
+                (float(t[k]), k),
+            ),
+        )
+    reserve = np.abs(design.muscles.reserve_torque).max(axis=1)
+    i = int(np.argmax(reserve))
+    unbalanced = np.linalg.norm(residual, axis=1)
+    k = int(np.argmax(unbalanced))
+    # a residual below 1e-6 N·m is the solver's rounding, recorded as none
+    worst = float(unbalanced[k]) if unbalanced[k] >= 1e-6 else 0.0
+    constraints += (
+        Constraint(
+            "reserve_torque_N_m",
+            float(reserve[i]),
+            s.muscles.reserve_max_N_m,
+            TORQUE_SCALE_N_M,
+            "N_m",
+            (float(t[i]), i),
+        ),
+        Constraint(
+            "muscle_torque_residual_N_m", worst, 0.0, TORQUE_SCALE_N_M, "N_m", (float(t[k]), k)
+        ),
     )
-    margins["muscle_torque_residual_N_m"] = -float(np.max(np.linalg.norm(residual, axis=1)))
-    scales = dict(trajectory_scales)
-    scales.update(
-        knee_shear_N=s.limits.knee_shear_N,
-        robot_force_N=s.robot.max_force_N,
-        muscle_torque_residual_N_m=TORQUE_SCALE_N_M,
-        reserve_torque_N_m=TORQUE_SCALE_N_M,
-    )
-    if margins["muscle_torque_residual_N_m"] > -1e-6:
-        margins["muscle_torque_residual_N_m"] = 0.0
     return Evaluation(
         name=name,
         plan=plan,
@@ -493,8 +530,8 @@ def _assemble(
         knee=knee,
         design=design if robot else None,
         indices=indices,
-        margins=margins,
-        violation=_violation(margins, scales),
+        constraints=constraints,
+        violation=_violation(constraints),
     )
 
 
@@ -576,7 +613,6 @@ def evaluate_conventional(model: LegModel, settings: Settings) -> Evaluation:
         feasible=dist.feasible,
     )
     report = check_limits(batch, context.limits)
-    margins = dict(zip(report.names, report.margins[0]))
     return _assemble(
         "conventional",
         None,
@@ -587,8 +623,7 @@ def evaluate_conventional(model: LegModel, settings: Settings) -> Evaluation:
         analysis,
         design,
         context,
-        margins,
-        dict(zip(report.names, report.scales)),
+        report.constraints(0),
         float(torque_rate_indices(batch, np.zeros((1, 3)), context)[0]),
         robot=False,
     )

@@ -80,6 +80,12 @@ def _physics(plans: list, model: LegModel, settings: Settings) -> list[Evaluatio
     ]
 
 
+def _shear_margin_N(evaluation: Evaluation) -> float:
+    """The knee-shear constraint's margin of a designed plan (N)."""
+    (shear,) = (c for c in evaluation.constraints if c.name == "knee_shear_N")
+    return shear.margin
+
+
 def choose_search_grid(model: LegModel, settings: Settings) -> GridChoice:
     """The coarsest grid of :data:`LADDER` whose E and shear margins match the program's grid.
 
@@ -110,7 +116,7 @@ def choose_search_grid(model: LegModel, settings: Settings) -> GridChoice:
         return GridChoice(dense_samples, 0, ())
     energies = np.array([e.indices.E for e in reference])
     scale = np.maximum(np.abs(energies), FLOOR_SHARE * np.abs(energies).max())
-    shear = np.array([e.margins["knee_shear_N"] for e in reference])
+    shear = np.array([_shear_margin_N(e) for e in reference])
     tolerance = settings.exercise.search_grid_tolerance
     tried: list[dict[str, float | None]] = []
     for samples in (n for n in LADDER if n < dense_samples):
@@ -120,7 +126,7 @@ def choose_search_grid(model: LegModel, settings: Settings) -> GridChoice:
             tried.append({"samples": samples, "E_error": None, "shear_error_N": None})
             continue
         e_error = float(np.max(np.abs([e.indices.E for e in coarse] - energies) / scale))
-        s_error = float(np.max(np.abs([e.margins["knee_shear_N"] for e in coarse] - shear)))
+        s_error = float(np.max(np.abs([_shear_margin_N(e) for e in coarse] - shear)))
         tried.append({"samples": samples, "E_error": e_error, "shear_error_N": s_error})
         if e_error <= tolerance and s_error <= settings.robot.shear_margin_N:
             return GridChoice(samples, len(kept), tuple(tried))

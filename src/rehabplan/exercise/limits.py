@@ -3,6 +3,8 @@
 The angle range and peak speed of each joint come from the roots of the path's next
 derivative (:func:`exact_extrema`), so a limit crossed between samples is still found; each
 limit's margin, name (ending in its unit) and violation scale form a :class:`LimitReport`.
+A :class:`Constraint` is one limit's record (value, limit, scale, unit, where it binds), shared
+by the evaluation, the search and the report.
 
 Units are SI: rad, rad/s, s.
 """
@@ -29,6 +31,49 @@ from rehabplan.units import DEG
 # Polynomial coefficients below this fraction of the largest are dropped before root finding;
 # on s in [0, 1] that changes the polynomial by at most this fraction of its scale.
 _DEGREE_RTOL = 1e-12
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """One limit of a plan: its value at the worst point, the limit and its violation scale.
+
+    Attributes
+    ----------
+    name : str
+        Constraint name, ending in its unit (e.g. ``"knee_shear_N"``).
+    value : float
+        The limited quantity where it is closest to (or furthest past) the limit, in ``unit``.
+    limit : float
+        The limit, in ``unit``.
+    scale : float
+        Normalisation of the constraint's excess in the violation sum, in ``unit`` (> 0).
+    unit : str
+        SI unit of ``value``, ``limit`` and ``scale`` as the name ends (``rad``, ``rad_s``,
+        ``s``, ``N``, ``N_m``).
+    where : tuple[float, int] or None
+        ``(time_s, sample)`` of the binding sample on the evaluation's time grid, or ``None``
+        when the value is exact between samples (the path limits) or a whole-cycle bound.
+    upper : bool
+        ``True`` for ``value <= limit``, ``False`` for ``value >= limit``.
+    """
+
+    name: str
+    value: float
+    limit: float
+    scale: float
+    unit: str
+    where: tuple[float, int] | None = None
+    upper: bool = True
+
+    @property
+    def margin(self) -> float:
+        """Distance to the limit in ``unit``; >= 0 means satisfied."""
+        return self.limit - self.value if self.upper else self.value - self.limit
+
+    @property
+    def violation(self) -> float:
+        """Normalised excess ``max(0, -margin) / scale`` (dimensionless)."""
+        return max(0.0, -self.margin) / self.scale
 
 
 # ---------------------------------------------------------------------------------------------
@@ -257,11 +302,42 @@ class LimitReport:
         Each constraint's normalisation in the violation sum, in its unit, carried with the
         constraint: :data:`ANGLE_SCALE_RAD` for the angles, the joint's own speed limit for its
         speed (rad/s), :data:`TIME_SCALE_S` for the times.
+    values, limits : ndarray, shape (*batch, n_constraints)
+        The limited quantity (exact extremum, t1 or T) and its limit, in the constraint's unit.
+    upper : tuple of bool
+        Per constraint, ``True`` for ``value <= limit`` and ``False`` for ``value >= limit``.
+    units : tuple of str
+        Per constraint, the unit its name ends with (``rad``, ``rad_s``, ``s``).
     """
 
     names: tuple[str, ...]
     margins: FloatArray
     scales: tuple[float, ...]
+    values: FloatArray
+    limits: FloatArray
+    upper: tuple[bool, ...]
+    units: tuple[str, ...]
+
+    def constraints(self, plan: int | tuple[int, ...] = ()) -> tuple[Constraint, ...]:
+        """Every limit of one plan as a :class:`Constraint`, in constraint order.
+
+        Parameters
+        ----------
+        plan : int or tuple of int, optional
+            Index of the plan in the batch (default ``()``, the single plan of an unbatched
+            cycle).
+        """
+        values, limits = self.values[plan], self.limits[plan]
+        if values.shape != (len(self.names),):
+            raise ConfigError(
+                f"plan must index one plan of batch shape {self.values.shape[:-1]}; got {plan!r}"
+            )
+        return tuple(
+            Constraint(name, float(value), float(limit), scale, unit, None, upper)
+            for name, value, limit, scale, unit, upper in zip(
+                self.names, values, limits, self.scales, self.units, self.upper
+            )
+        )
 
     @property
     def feasible(self) -> NDArray[np.bool_]:
@@ -316,20 +392,35 @@ def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> L
     low = np.array([joint.angle_low_rad for joint in limits.joints])
     high = np.array([joint.angle_high_rad for joint in limits.joints])
     speed = np.array([joint.speed_max_rad_s for joint in limits.joints])
-    per_joint = np.stack(
-        [
-            extrema.angle_min_rad - low,
-            high - extrema.angle_max_rad,
-            speed - extrema.speed_max_rad_s,
-            cycle.t1,
-            cycle.period[..., None] - cycle.t1,
-        ],
+    period = np.broadcast_to(cycle.period[..., None], cycle.t1.shape)
+    per_joint_values = np.stack(
+        [extrema.angle_min_rad, extrema.angle_max_rad, extrema.speed_max_rad_s, cycle.t1, cycle.t1],
         axis=-1,
     )  # (*batch, m, 5)
-    timing = np.stack([cycle.period, limits.period_max_s - cycle.period], axis=-1)
-    margins = np.concatenate([per_joint.reshape(cycle.batch_shape + (-1,)), timing], axis=-1)
+    per_joint_limits = np.stack(
+        np.broadcast_arrays(low, high, speed, np.zeros_like(cycle.t1), period), axis=-1
+    )
+    joint_upper = (False, True, True, False, True)
+    batch = cycle.batch_shape + (-1,)
+    values = np.concatenate(
+        [per_joint_values.reshape(batch), np.stack([cycle.period, cycle.period], axis=-1)],
+        axis=-1,
+    )
+    bounds = np.concatenate(
+        [
+            per_joint_limits.reshape(batch),
+            np.stack(
+                [np.zeros_like(cycle.period), np.full_like(cycle.period, limits.period_max_s)],
+                axis=-1,
+            ),
+        ],
+        axis=-1,
+    )
+    upper = joint_upper * len(limits.joints) + (False, True)
+    margins = np.where(upper, bounds - values, values - bounds)
     suffixes = ("angle_low_rad", "angle_high_rad", "speed_max_rad_s", "t1_low_s", "t1_high_s")
     names = tuple(f"{joint.name}.{suffix}" for joint in limits.joints for suffix in suffixes)
+    units = ("rad", "rad", "rad_s", "s", "s") * len(limits.joints) + ("s", "s")
     scales = tuple(
         scale
         for joint in limits.joints
@@ -345,4 +436,8 @@ def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> L
         names=names + ("period_low_s", "period_high_s"),
         margins=margins,
         scales=scales + (TIME_SCALE_S, TIME_SCALE_S),
+        values=values,
+        limits=bounds,
+        upper=upper,
+        units=units,
     )

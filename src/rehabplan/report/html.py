@@ -301,14 +301,17 @@ def _comparison_section(program: Program) -> str:
 def _margins_section(program: Program) -> str:
     ev = program.designed
     rows = []
-    for name, margin in ev.margins.items():
-        label, unit, factor = split_unit(name)
+    for c in ev.constraints:
+        label, unit, factor = split_unit(c.name)
         rows.append(
             (
                 label,
-                format_value(float(margin), factor),
+                format_value(c.value, factor),
+                format_value(c.limit, factor),
+                format_value(c.margin, factor),
                 unit,
-                "met" if margin >= 0.0 else "VIOLATED",
+                format_value(None if c.where is None else c.where[0]),
+                "met" if c.margin >= 0.0 else "VIOLATED",
             )
         )
     status = (
@@ -316,8 +319,16 @@ def _margins_section(program: Program) -> str:
         if ev.feasible
         else '<span class="bad">some constraints are violated</span>'
     )
-    head = _table(("constraint", "minimum margin", "unit", "status"), rows, numeric=(1,))
-    return f"<h2>Constraint margins of the designed exercise</h2><p>Margin ≥ 0 means satisfied at every sample: {status}.</p>{head}"
+    head = _table(
+        ("constraint", "worst value", "limit", "minimum margin", "unit", "at t (s)", "status"),
+        rows,
+        numeric=(1, 2, 3, 5),
+    )
+    return (
+        "<h2>Constraint margins of the designed exercise</h2><p>Margin ≥ 0 means satisfied at "
+        "every sample; the path limits are exact between samples (no time): "
+        f"{status}.</p>{head}"
+    )
 
 
 def _figures_section(images: Mapping[str, bytes]) -> str:
