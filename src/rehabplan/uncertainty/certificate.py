@@ -172,7 +172,10 @@ def dask_mapper(client: Any) -> Mapper:
     def run(
         program: Program, spread: Spreads, blocks: list[np.ndarray]
     ) -> list[list[SampleResult]]:
-        program_f, spread_f = client.scatter([program, spread], broadcast=True)
+        # unique keys (hash=False): a second call scatters equal data, and a content-hashed key
+        # would be released by the first call's futures while the new tasks depend on it
+        # (FutureCancelledError "already forgotten")
+        program_f, spread_f = client.scatter([program, spread], broadcast=True, hash=False)
         futures = client.map(
             _evaluate_rows, [program_f] * len(blocks), [spread_f] * len(blocks), blocks, pure=False
         )
