@@ -2,8 +2,9 @@
 
 Designs the standard adult's program with the paper's settings (seed 1, the demo's; optimiser
 given as ``--optimizer``, default CMA-ES) twice in one run: nominal (the baseline) and robust
-with ``[robust] scenarios = 16`` (all 16 scenarios must keep the limits unless ``--quantile``),
-the uncertainty spreads scaled by ``--scale`` (1: as packaged).  Reports both design times, E
+with ``[robust] scenarios = K`` (``--scenarios``, default 16; all K must keep the limits unless
+``--quantile``) and a scenario shear margin ``--margin`` (N, default 0), the uncertainty spreads
+scaled by ``--scale`` (1: as packaged).  Reports both design times, E
 and η, the robust record of ``program.json``, and certifies each program that was found on
 ``--samples`` (default 1,000) sampled patients of seed 0 (stream 0: independent of the
 scenarios' stream 1).  Writes ``benchmarks/results/robust.md`` (``--out`` to change) and prints
@@ -36,16 +37,16 @@ RESULTS = Path(__file__).parent / "results" / "robust.md"
 PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
 SEED = 1
 CERT_SEED = 0
-K = 16
 
 
 def _run(settings, optimizer: str):
-    start = time.perf_counter()
+    """The design (or ``None``), its wall and CPU times (s) and why it failed."""
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         program = design(PATIENT, settings, optimizer=optimizer, seed=SEED)
     except InfeasibleError as exc:
-        return None, time.perf_counter() - start, str(exc)
-    return program, time.perf_counter() - start, ""
+        return None, time.perf_counter() - start, time.process_time() - cpu, str(exc)
+    return program, time.perf_counter() - start, time.process_time() - cpu, ""
 
 
 def _certify(program, samples: int, folder: Path) -> tuple[dict, float]:
@@ -71,10 +72,12 @@ def _cert_line(name: str, record: dict, seconds: float) -> str:
 def main(args: argparse.Namespace) -> str:
     values = {"uncertainty": dict.fromkeys(GROUPS, args.scale)}
     nominal_settings = settings_from_dict(values)
-    robust = {"scenarios": K} | ({} if args.quantile is None else {"quantile": args.quantile})
+    robust = {"scenarios": args.scenarios, "margin_N": args.margin} | (
+        {} if args.quantile is None else {"quantile": args.quantile}
+    )
     robust_settings = settings_from_dict(values | {"robust": robust})
-    nominal, t_nominal, _ = _run(nominal_settings, args.optimizer)
-    found, t_robust, why = _run(robust_settings, args.optimizer)
+    nominal, t_nominal, c_nominal, _ = _run(nominal_settings, args.optimizer)
+    found, t_robust, c_robust, why = _run(robust_settings, args.optimizer)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         certs = [("nominal", nominal, args.nominal_samples)]
@@ -90,23 +93,25 @@ def main(args: argparse.Namespace) -> str:
         f"Machine: {platform.processor() or platform.machine()}, Python "
         f"{platform.python_version()}; 2 cores shared with other jobs (times are upper bounds).",
         f"Standard adult, paper settings, optimiser `{args.optimizer}`, seed {SEED}; uncertainty "
-        f"spreads × {args.scale:g}; robust: K = {K} scenarios (stream 1 of seed {SEED}), "
+        f"spreads × {args.scale:g}; robust: K = {args.scenarios} scenarios (stream 1 of seed "
+        f"{SEED}), margin {args.margin:g} N, "
         + ("all required" if args.quantile is None else f"quantile {args.quantile:g}")
         + f"; certificates on independent samples (seed {CERT_SEED}, stream 0).",
         "",
-        "| design | wall time (s) | E (N·s) | η | peak nominal shear (N) |",
-        "|---|---:|---:|---:|---:|",
-        f"| nominal (baseline) | {t_nominal:.1f} | {d.E:.1f} | {d.eta:.3f} | "
+        "| design | wall time (s) | CPU time (s) | E (N·s) | η | peak nominal shear (N) |",
+        "|---|---:|---:|---:|---:|---:|",
+        f"| nominal (baseline) | {t_nominal:.1f} | {c_nominal:.1f} | {d.E:.1f} | {d.eta:.3f} | "
         f"{nominal.designed.knee.shear_magnitude_N.max():.2f} |",
     ]
     if found is not None:
         r = found.designed.indices
         record = found.evidence["robust"]
         lines += [
-            f"| robust K = {K} | {t_robust:.1f} | {r.E:.1f} | {r.eta:.3f} | "
+            f"| robust K = {args.scenarios} | {t_robust:.1f} | {c_robust:.1f} | {r.E:.1f} | {r.eta:.3f} | "
             f"{found.designed.knee.shear_magnitude_N.max():.2f} |",
             "",
-            f"Robust design time / nominal: **{t_robust / t_nominal:.2f}×**; cost in E: "
+            f"Robust design time / nominal: **{t_robust / t_nominal:.2f}×** wall, "
+            f"**{c_robust / c_nominal:.2f}×** CPU; cost in E: "
             f"{100.0 * (r.E - d.E) / abs(d.E):+.1f} %, η {d.eta:.3f} → {r.eta:.3f}.",
             f"Scenarios feasible: {record['scenarios_feasible']} of {record['scenarios']} "
             f"(required {record['required']}); required-order peak shear "
@@ -115,7 +120,8 @@ def main(args: argparse.Namespace) -> str:
         ]
     else:
         lines += [
-            f"| robust K = {K} | {t_robust:.1f} | no feasible plan | | |",
+            f"| robust K = {args.scenarios} | {t_robust:.1f} | {c_robust:.1f} | no feasible plan "
+            "| | |",
             "",
             f"Robust design time / nominal: {t_robust / t_nominal:.2f}×. The robust search found "
             f"no plan: {why}",
@@ -138,6 +144,8 @@ if __name__ == "__main__":
     parser.add_argument("--optimizer", default="cmaes", choices=["ga", "cmaes"])
     parser.add_argument("--scale", type=float, default=1.0)
     parser.add_argument("--quantile", type=float)
+    parser.add_argument("--scenarios", type=int, default=16)
+    parser.add_argument("--margin", type=float, default=0.0)
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--nominal-samples", type=int, default=200)
     parser.add_argument("--out", type=Path, default=RESULTS)

@@ -341,11 +341,18 @@ class RobustSettings(Record):
     quantile: Finite | None = Field(None, gt=0.0, lt=1.0)
     """Share of the K scenarios that must keep the limits, ``ceil(quantile · K)`` of them, in
     (0, 1); unset: all K."""
+    margin_N: Finite = Field(0.0, ge=0.0)
+    """Room below the knee-shear limit that the required scenarios must also keep (N): their
+    peak shear must stay under ``knee_shear_N − margin_N``.  K scenarios bound a new patient's
+    exceedance only by about 1/(K + 1) when the worst sits at the limit; the margin buys the
+    rest (docs/method.md §21)."""
 
     @model_validator(mode="after")
     def _quantile_needs_scenarios(self) -> RobustSettings:
         if self.quantile is not None and self.scenarios == 0:
             raise ValueError("quantile needs scenarios ≥ 1")
+        if self.margin_N > 0.0 and self.scenarios == 0:
+            raise ValueError("margin_N needs scenarios ≥ 1")
         return self
 
 
@@ -371,6 +378,10 @@ class Settings(Record):
         if both:
             raise ValueError(
                 f"muscles.reserve_dofs: {sorted(both)[0]!r} is exercised; a reserve may only hold a non-exercised DOF"
+            )
+        if self.robust.margin_N >= self.limits.knee_shear_N:
+            raise ValueError(
+                f"robust.margin_N: must stay below limits.knee_shear_N = {self.limits.knee_shear_N:g} N"
             )
         margin = self.robot.shear_margin_N + self.robot.online_margin_N
         if margin >= self.limits.knee_shear_N:

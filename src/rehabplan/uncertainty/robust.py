@@ -4,12 +4,13 @@ With ``[robust] scenarios = K`` every plan the nominal evaluation finds feasible
 and designed robot force unchanged, on K sampled models (:mod:`rehabplan.uncertainty.sampling`,
 stream 1 of the design's seed: common to all plans, and independent of the certificate's stream
 0).  On each scenario the static optimisation is solved again under the plan's force; the
-scenario's violation sums the normalised excess of its peak knee shear over the limit, of its
-unbalanced torque and of its reserve torques (the units of
+scenario's violation sums the normalised excess of its peak knee shear over the limit less
+``[robust] margin_N``, of its unbalanced torque and of its reserve torques (the units of
 :func:`rehabplan.evaluation.evaluate_plans`).  A scenario the muscles cannot balance therefore
 counts against the plan, as it does in the certificate.  The plan's robust violation is the
 :attr:`Scenarios.required`-th smallest scenario violation: zero when at least
-``ceil(quantile · K)`` scenarios (all K without ``quantile``) keep every limit.  The design adds
+``ceil(quantile · K)`` scenarios (all K without ``quantile``) keep every limit (the shear
+with the margin).  The design adds
 it (squashed below 1) to the nominal violation, and 1 to a nominally infeasible plan's
 (:meth:`Scenarios.violation`), so the optimiser's feasibility rules see one number and rank the
 nominal constraints first.
@@ -75,12 +76,15 @@ class Scenarios:
         Knee-shear limit (N).
     reserve_max_N_m : float
         Bound on each reserve torque (N·m).
+    margin_N : float
+        Room below the shear limit the scenarios must keep (N), ``[robust] margin_N``.
     """
 
     contexts: tuple[Context, ...]
     required: int
     shear_limit_N: float
     reserve_max_N_m: float
+    margin_N: float = 0.0
 
     @classmethod
     def build(
@@ -108,6 +112,7 @@ class Scenarios:
             max(1, required),
             settings.limits.knee_shear_N,
             settings.muscles.reserve_max_N_m,
+            robust.margin_N,
         )
 
     def play(self, evaluations: Sequence[Evaluation]) -> list[ScenarioOutcome]:
@@ -143,8 +148,9 @@ class Scenarios:
                 zip(*(np.split(v, ends) for v in (frames, unbalanced, reserves)), strict=True)
             ):
                 shear[i, j], residual[i, j], reserve[i, j] = a.max(), b.max(), c.max()
+        target = self.shear_limit_N - self.margin_N
         violation = (
-            np.maximum(0.0, shear - self.shear_limit_N) / self.shear_limit_N
+            np.maximum(0.0, shear - target) / self.shear_limit_N
             + residual / TORQUE_SCALE_N_M
             + np.maximum(0.0, reserve - self.reserve_max_N_m) / TORQUE_SCALE_N_M
         )
@@ -183,6 +189,7 @@ class Scenarios:
             "scenarios": len(self.contexts),
             "required": self.required,
             "scenario_stream": SCENARIO_STREAM,
+            "margin_N": self.margin_N,
             "scenarios_feasible": int(np.sum(outcome.violation == 0.0)),
             "scenario_peak_shear_N": [float(v) for v in outcome.peak_shear_N],
             "scenario_unbalanced": int(np.sum(outcome.residual_N_m > 0.0)),
