@@ -8,20 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from uncertainty_setup import OFF, PATIENT, small_plan
 
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.designer import design
 from rehabplan.errors import ConfigError, InfeasibleError
 from rehabplan.evaluation import Evaluation, evaluate
-from rehabplan.exercise.plan import Plan
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.uncertainty.robust import NOMINAL_FIRST, SCENARIO_STREAM, Scenarios
-from rehabplan.uncertainty.sampling import GROUPS, draw, perturbed_model, spreads
-from rehabplan.units import DEG
+from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
 
-PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
-OFF = dict.fromkeys(GROUPS, 0.0)
 QUICK = {
     "ga": {"population_size": 16, "max_generations": 4},
     "exercise": {"samples_per_cycle": 32, "search_samples_per_cycle": 32},
@@ -35,19 +32,8 @@ def _settings(**sections: dict) -> Settings:
 
 
 def _evaluation(settings: Settings) -> Evaluation:
-    """Hip 0→20°, knee 0→30° over 4 s, a 10 N initial force."""
-    plan = Plan(
-        joints=("hip_flexion", "knee_flexion"),
-        alpha=np.array([20.0, 30.0]) * DEG,
-        t1=np.array([2.0, 2.0]),
-        d1=np.zeros(2),
-        d2=np.zeros(2),
-        period=4.0,
-        force_N=10.0,
-        force_rz=0.0,
-        force_ry=0.0,
-    )
-    return evaluate(plan, rp.build_model(PATIENT), settings)
+    """The small plan evaluated on the standard adult."""
+    return evaluate(small_plan(), rp.build_model(PATIENT), settings)
 
 
 @pytest.mark.parametrize(
@@ -58,6 +44,9 @@ def _evaluation(settings: Settings) -> Evaluation:
         ({"scenarios": -1}, "robust.scenarios"),
         ({"quantile": 0.9}, "robust"),
         ({"scenarios": 4, "seed": 3}, "robust.seed"),
+        ({"scenarios": 4, "margin_N": -1.0}, "robust.margin_N"),
+        ({"scenarios": 4, "margin_N": 25.0}, "robust.margin_N"),
+        ({"margin_N": 2.0}, "robust"),
     ],
 )
 def test_bad_robust_settings_name_the_field(robust: dict, field: str) -> None:
@@ -106,6 +95,27 @@ def test_zero_spread_scenarios_are_the_nominal_model() -> None:
     record = scenarios.record(nominal)
     assert record["nominal_peak_shear_N"] == pytest.approx(peak)
     assert record["required_peak_shear_N"] == pytest.approx(peak, rel=1e-6)
+
+
+def test_margin_tightens_every_scenario() -> None:
+    """With every spread off, a margin m makes each scenario's shear excess the excess over
+    ``limit − m``: a plan inside the limit but within m of it now violates, and the record keeps
+    the margin."""
+    plain = _settings(robust={"scenarios": 2}, uncertainty=OFF)
+    nominal = _evaluation(plain)
+    peak = float(nominal.knee.shear_magnitude_N.max())
+    limit = plain.limits.knee_shear_N
+    margin = limit - 0.5 * peak
+    tight = _settings(robust={"scenarios": 2, "margin_N": margin}, uncertainty=OFF)
+    model = rp.build_model(PATIENT)
+    scenarios = Scenarios.build(model, tight, seed=0)
+    assert scenarios is not None and scenarios.margin_N == margin
+    (outcome,) = scenarios.play([nominal])
+    np.testing.assert_allclose(outcome.violation, 0.5 * peak / limit, rtol=1e-6)
+    record = scenarios.record(nominal)
+    assert record["margin_N"] == margin and record["scenarios_feasible"] == 0
+    (loose,) = Scenarios.build(model, plain, seed=0).play([nominal])  # type: ignore[union-attr]
+    assert np.all(loose.violation < outcome.violation)
 
 
 def test_robust_violation_is_the_required_order_statistic() -> None:
@@ -173,10 +183,12 @@ def test_zero_spread_robust_design_is_the_nominal_design() -> None:
 
 @pytest.mark.slow
 def test_robust_design_keeps_the_limits_on_its_scenarios() -> None:
-    """With the packaged spreads the quick search either returns a program that keeps every
-    limit on at least the required scenarios (checked again here, on models rebuilt from the
-    seed) or says that no plan it found does."""
-    settings = settings_from_dict({**QUICK, "robust": {"scenarios": 4, "quantile": 0.5}})
+    """With the packaged spreads and a 1 N scenario margin the quick search either returns a
+    program that keeps every limit, the shear with the margin, on at least the required
+    scenarios (checked again here, on models rebuilt from the seed) or says that no plan it
+    found does."""
+    robust = {"scenarios": 4, "quantile": 0.5, "margin_N": 1.0}
+    settings = settings_from_dict({**QUICK, "robust": robust})
     try:
         program = design(PATIENT, settings, seed=0)
     except InfeasibleError as exc:
@@ -187,6 +199,8 @@ def test_robust_design_keeps_the_limits_on_its_scenarios() -> None:
     assert scenarios is not None
     (outcome,) = scenarios.play([program.designed])
     assert np.sum(outcome.violation == 0.0) >= scenarios.required
+    kept = np.sort(outcome.peak_shear_N)[scenarios.required - 1]
+    assert kept <= settings.limits.knee_shear_N - 1.0 + 1e-9
     record = program.to_dict()["search"]["robust"]
     assert record["scenarios_feasible"] >= scenarios.required
-    assert record["required_peak_shear_N"] <= settings.limits.knee_shear_N
+    assert record["required_peak_shear_N"] <= settings.limits.knee_shear_N - 1.0 + 1e-9

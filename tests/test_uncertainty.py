@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from uncertainty_setup import OFF, PATIENT, small_plan
 
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Context
-from rehabplan.exercise.plan import Plan
 from rehabplan.model.passive import PASSIVE_KEYS
 from rehabplan.robot.certificate import Envelope
 from rehabplan.robot.resampling import program_samples, sample_times
@@ -25,6 +25,7 @@ from rehabplan.uncertainty.certificate import (
     Program,
     certify_uncertain,
     clopper_pearson,
+    evaluate_sample,
 )
 from rehabplan.uncertainty.sampling import (
     GROUPS,
@@ -35,9 +36,6 @@ from rehabplan.uncertainty.sampling import (
     uncertainty_file,
 )
 from rehabplan.units import DEG
-
-PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
-OFF = dict.fromkeys(GROUPS, 0.0)
 
 
 def _states(n: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -154,17 +152,7 @@ def _program(shear_limit: float, uncertainty: UncertaintySettings) -> Program:
     """A small program: hip 0→20°, knee 0→30° over 4 s at 5 Hz, a constant 10 N force."""
     settings = Settings(limits=LimitSettings(knee_shear_N=shear_limit), uncertainty=uncertainty)
     model = rp.build_model(PATIENT)
-    plan = Plan(
-        joints=("hip_flexion", "knee_flexion"),
-        alpha=np.array([20.0, 30.0]) * DEG,
-        t1=np.array([2.0, 2.0]),
-        d1=np.zeros(2),
-        d2=np.zeros(2),
-        period=4.0,
-        force_N=10.0,
-        force_rz=0.0,
-        force_ry=0.0,
-    )
+    plan = small_plan()
     context = Context.build(model, settings)
     t = sample_times(plan.period, 5.0)
     force = np.tile([0.0, 0.0, 10.0], (t.size, 1))
@@ -328,3 +316,24 @@ def test_certificate_fast_path_matches_the_plain_certificate() -> None:
     for a, b in zip(plain.checks, fast.checks, strict=True):
         assert a.name == b.name and a.passed == b.passed
         assert b.min_margin == pytest.approx(a.min_margin, rel=1e-6, abs=1e-6)
+
+
+def test_stopping_at_the_proof_gives_the_least_squares_outcome() -> None:
+    """The certificate's samples stop an infeasible frame at the proof: every sample's peaks,
+    exceedances and balance are those of the full least-squares solve; an unbalanced sample's
+    Morris response is only defined with the least-squares forces."""
+    weak = UncertaintySettings(**{**OFF, "muscle_strength": 10.0}, sensitivity_trajectories=2)
+    program = _program(2000.0, weak)
+    spread = spreads(weak)
+    unbalanced = 0
+    for z in draw(2, 10, spread.size):
+        full = evaluate_sample(program, spread, z, least_squares=True)
+        fast = evaluate_sample(program, spread, z, least_squares=False)
+        assert fast.unbalanced == full.unbalanced and fast.exceeded == full.exceeded
+        assert fast.peaks == pytest.approx(full.peaks, rel=1e-9, abs=1e-9)
+        unbalanced += full.unbalanced
+        if full.unbalanced:
+            assert np.isfinite(full.raw_shear_N) and fast.raw_shear_N == math.inf
+        else:
+            assert fast.raw_shear_N == pytest.approx(full.raw_shear_N, rel=1e-9)
+    assert unbalanced > 0

@@ -8,7 +8,10 @@ limit the certificate reports the probability that a patient exceeds it, with it
 (Clopper–Pearson) 95 % confidence interval, and quantiles of its peak value.  A sampled model
 the static optimisation cannot balance (or that fails to evaluate) is an *unbalanced sample*:
 it exceeds every model-dependent limit and its peak values count as infinite in the quantiles
-(JSON ``null``), never a silent skip.  Global sensitivity of the peak knee shear to each
+(JSON ``null``), never a silent skip.  The certificate's samples therefore stop each frame's
+static optimisation at the proof that it is infeasible (``least_squares=False``, which solves
+feasible frames identically); only the Morris runs, whose response is the peak shear of the
+least-squares forces even when unbalanced, solve infeasible frames to the end.  Global sensitivity of the peak knee shear to each
 parameter group is Morris's μ* (SALib, grouped elementary effects on the central 95 % range of
 every draw).
 """
@@ -107,8 +110,9 @@ class SampleResult:
     unbalanced : bool
         The muscles cannot balance the joint torques (or the model failed to evaluate).
     raw_shear_N : float
-        Peak shear of the static optimisation's least-squares forces even when unbalanced
-        (the Morris response); ``nan`` if the evaluation failed.
+        Peak shear of the static optimisation's forces even when unbalanced (the Morris
+        response, with least-squares forces); ``inf`` for an unbalanced sample evaluated
+        without them, ``nan`` if the evaluation failed.
     """
 
     peaks: dict[str, float]
@@ -122,12 +126,16 @@ def _peak(name: str, limit: float, margin: float) -> float:
     return limit + margin if name.endswith("angle_low_rad") else limit - margin
 
 
-def evaluate_sample(program: Program, spread: Spreads, z: np.ndarray) -> SampleResult:
-    """Certify the program on the model of draws ``z``."""
+def evaluate_sample(
+    program: Program, spread: Spreads, z: np.ndarray, least_squares: bool = True
+) -> SampleResult:
+    """Certify the program on the model of draws ``z``; ``least_squares=False`` stops an
+    infeasible frame's static optimisation at the proof (the outcome is the same, but an
+    unbalanced sample's :attr:`SampleResult.raw_shear_N` is then ``inf``)."""
     names = list(program.limits)
     try:
         model = perturbed_model(program.model, spread, z)
-        context = Context.build(model, program.settings)
+        context = Context.build(model, program.settings, least_squares=least_squares)
         cert = certify_samples(
             program.samples,
             context,
@@ -148,36 +156,47 @@ def evaluate_sample(program: Program, spread: Spreads, z: np.ndarray) -> SampleR
         peaks[name] = float("inf") if bad or not np.isfinite(value) else float(value)
         exceeded[name] = bad or not c.passed
     shear = checks[SHEAR]
-    return SampleResult(peaks, exceeded, unbalanced, _peak(SHEAR, shear.limit, shear.min_margin))
+    raw = _peak(SHEAR, shear.limit, shear.min_margin)
+    return SampleResult(
+        peaks, exceeded, unbalanced, raw if least_squares or not unbalanced else float("inf")
+    )
 
 
-def _evaluate_rows(program: Program, spread: Spreads, rows: np.ndarray) -> list[SampleResult]:
+def _evaluate_rows(
+    program: Program, spread: Spreads, rows: np.ndarray, least_squares: bool
+) -> list[SampleResult]:
     """Evaluate a block of samples (one Dask task)."""
-    return [evaluate_sample(program, spread, z) for z in rows]
+    return [evaluate_sample(program, spread, z, least_squares) for z in rows]
 
 
-Mapper = Callable[[Program, Spreads, list[np.ndarray]], list[list[SampleResult]]]
+Mapper = Callable[[Program, Spreads, list[np.ndarray], bool], list[list[SampleResult]]]
+"""Runs blocks of draws: ``(program, spread, blocks, least_squares)`` → results per block."""
 
 
 def local_mapper(
-    program: Program, spread: Spreads, blocks: list[np.ndarray]
+    program: Program, spread: Spreads, blocks: list[np.ndarray], least_squares: bool
 ) -> list[list[SampleResult]]:
     """Evaluate the blocks one after the other in this process."""
-    return [_evaluate_rows(program, spread, b) for b in blocks]
+    return [_evaluate_rows(program, spread, b, least_squares) for b in blocks]
 
 
 def dask_mapper(client: Any) -> Mapper:
     """Evaluate the blocks as tasks of a Dask ``client`` (results in block order)."""
 
     def run(
-        program: Program, spread: Spreads, blocks: list[np.ndarray]
+        program: Program, spread: Spreads, blocks: list[np.ndarray], least_squares: bool
     ) -> list[list[SampleResult]]:
         # unique keys (hash=False): a second call scatters equal data, and a content-hashed key
         # would be released by the first call's futures while the new tasks depend on it
         # (FutureCancelledError "already forgotten")
         program_f, spread_f = client.scatter([program, spread], broadcast=True, hash=False)
         futures = client.map(
-            _evaluate_rows, [program_f] * len(blocks), [spread_f] * len(blocks), blocks, pure=False
+            _evaluate_rows,
+            [program_f] * len(blocks),
+            [spread_f] * len(blocks),
+            blocks,
+            [least_squares] * len(blocks),
+            pure=False,
         )
         return client.gather(futures)
 
@@ -223,7 +242,7 @@ def morris_sensitivity(
     x = morris_sample.sample(problem, trajectories, num_levels=MORRIS_LEVELS, seed=seed)
     z = np.zeros((x.shape[0], spread.size))
     z[:, columns] = x
-    y = np.array([r.raw_shear_N for r in _run(program, spread, z, mapper, block)])
+    y = np.array([r.raw_shear_N for r in _run(program, spread, z, mapper, block, True)])
     if not np.isfinite(y).any():
         raise RehabPlanError("sensitivity: no sampled model could be evaluated")
     y = np.where(np.isfinite(y), y, np.nanmax(y))
@@ -234,10 +253,15 @@ def morris_sensitivity(
 
 
 def _run(
-    program: Program, spread: Spreads, z: np.ndarray, mapper: Mapper, block: int
+    program: Program,
+    spread: Spreads,
+    z: np.ndarray,
+    mapper: Mapper,
+    block: int,
+    least_squares: bool,
 ) -> list[SampleResult]:
     blocks = [z[i : i + block] for i in range(0, z.shape[0], block)]
-    return [r for part in mapper(program, spread, blocks) for r in part]
+    return [r for part in mapper(program, spread, blocks, least_squares) for r in part]
 
 
 def check_samples(samples: int) -> int:
@@ -265,7 +289,8 @@ def summarise(results: Sequence[SampleResult], limits: dict[str, float]) -> dict
 
 @dataclass(frozen=True, eq=False)
 class UncertaintyCertificate:
-    """The certificate's JSON record and the peak shear of every sample (N)."""
+    """The certificate's JSON record and the peak knee shear of every sample (N; ``inf`` for
+    an unbalanced sample)."""
 
     record: dict[str, Any]
     peak_shear_N: np.ndarray
@@ -302,7 +327,7 @@ def certify_uncertain(
     settings = program.settings
     spread = spreads(settings.uncertainty)
     z = draw(seed, samples, spread.size)
-    results = _run(program, spread, z, mapper, block)
+    results = _run(program, spread, z, mapper, block, False)
     record: dict[str, Any] = {
         "samples": samples,
         "seed": seed,
@@ -313,7 +338,7 @@ def certify_uncertain(
             program, spread, seed, settings.uncertainty.sensitivity_trajectories, mapper, block
         )
     }
-    return UncertaintyCertificate(record, np.array([r.raw_shear_N for r in results]))
+    return UncertaintyCertificate(record, np.array([r.peaks[SHEAR] for r in results]))
 
 
 DEFAULT_RATE_HZ = 200.0

@@ -34,7 +34,7 @@ def _histogram(path: Path, cert: UncertaintyCertificate) -> None:
     lo, hi = entry["p_exceed_ci95"]
     ax.set_title(
         f"{cert.record['samples']} sampled patients: P(exceed) = {entry['p_exceed']:.3f} "
-        f"[{lo:.3f}, {hi:.3f}]; {cert.record['unbalanced_samples']} unbalanced",
+        f"[{lo:.3f}, {hi:.3f}]; {cert.record['unbalanced_samples']} unbalanced (not shown)",
         fontsize=9,
     )
     ax.set_xlabel("peak knee shear over the cycle (N)")
