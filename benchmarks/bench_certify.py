@@ -4,8 +4,10 @@ Certifies the demo design (``rehabplan demo``; pass its folder as the first argu
 ``demo-output``) on N = 200 sampled patients with the packaged spreads, in this process and on
 a local Dask cluster of 2 worker processes (one thread each; its start-up included), then
 N = 2,000 on the same cluster.
-Baseline in the same run: the nominal model's certificate of the same program samples (one
-model evaluation).  Reports the wall times, the probability that the knee shear exceeds its
+Baselines in the same run: the nominal model's certificate of the same program samples (one
+model evaluation), and the N sampled models certified the previous way, every infeasible frame
+solved to its least-squares forces, against the current way (stopped at the proof of
+infeasibility; Morris excluded from both).  Reports CPU and wall times, the probability that the knee shear exceeds its
 limit with its 95 % interval, the unbalanced samples, and the Morris μ* of each parameter
 group; then N = 50 with the muscle-strength group switched off.  Writes
 ``benchmarks/results/certify.md`` and prints it.
@@ -32,7 +34,9 @@ from rehabplan.uncertainty.certificate import (  # noqa: E402
     certify_uncertain,
     dask_mapper,
     design_program,
+    evaluate_sample,
 )
+from rehabplan.uncertainty.sampling import draw, spreads  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "certify.md"
 SAMPLES = 200
@@ -41,25 +45,46 @@ LARGE_SAMPLES = 2000
 SEED = 0
 
 
+class Clock:
+    """Wall and CPU time (s) of this process since it was made."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def row(self, name: str) -> str:
+        """A table row: name, CPU time, wall time."""
+        wall, cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
+        return f"| {name} | {cpu:.1f} | {wall:.1f} |"
+
+
 def main(folder: Path) -> str:
     program = design_program(load_design(folder))
-    start = time.perf_counter()
+    clock = Clock()
     nominal = certify_samples(
         program.samples,
         Context.build(program.model, program.settings),
         program.envelope,
         rate_hz=program.rate_hz,
     )
-    t_nominal = time.perf_counter() - start
+    rows = [clock.row("baseline: nominal certificate (1 model)")]
     margin = nominal.check(SHEAR).min_margin
 
-    start = time.perf_counter()
+    spread = spreads(program.settings.uncertainty)
+    z = draw(SEED, SAMPLES, spread.size)
+    unbalanced = {}
+    for least_squares, name in ((True, "previous: least squares"), (False, "now: stop at proof")):
+        clock = Clock()
+        outcomes = [evaluate_sample(program, spread, row, least_squares) for row in z]
+        rows.append(clock.row(f"{name}, {SAMPLES} sampled models, no Morris"))
+        unbalanced[least_squares] = sum(o.unbalanced for o in outcomes)
+
+    clock = Clock()
     local = certify_uncertain(program, samples=SAMPLES, seed=SEED)
-    t_local = time.perf_counter() - start
+    rows.append(clock.row(f"**N = {SAMPLES} + Morris (`certify`), this process**"))
 
     from distributed import Client, LocalCluster
 
-    start = time.perf_counter()
+    clock = Clock()
     with (
         LocalCluster(
             n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
@@ -67,12 +92,14 @@ def main(folder: Path) -> str:
         Client(cluster) as client,
     ):
         on_dask = certify_uncertain(program, samples=SAMPLES, seed=SEED, mapper=dask_mapper(client))
-        t_dask = time.perf_counter() - start
-        start = time.perf_counter()
+        rows.append(
+            clock.row(f"N = {SAMPLES} + Morris, Dask LocalCluster 2 workers (start-up included)")
+        )
+        clock = Clock()
         large = certify_uncertain(
             program, samples=LARGE_SAMPLES, seed=SEED, mapper=dask_mapper(client), block=50
         ).record
-        t_large = time.perf_counter() - start
+        rows.append(clock.row(f"N = {LARGE_SAMPLES} + Morris, the same Dask cluster (started)"))
     same = on_dask.record == local.record
 
     quiet = program.settings.model_copy(
@@ -96,22 +123,23 @@ def main(folder: Path) -> str:
         "# Probabilistic certificate of the demo program (issue 17)",
         "",
         f"Machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}; "
-        "2 cores shared with other jobs, so times are upper bounds.",
-        f"Program: `rehabplan demo` (seed 1), one cycle of {program.samples.time_s.size} samples "
+        f"2 cores shared with other jobs (load average {os.getloadavg()[0]:.1f} at the end), so "
+        "times are upper bounds; CPU time is this process's (the Dask rows' work is in the "
+        "workers, so their CPU column is only the client's).",
+        f"Program: `rehabplan demo` (its default seed), one cycle of {program.samples.time_s.size} samples "
         f"at {program.rate_hz:g} Hz, the robot export's force; nominal knee-shear margin {margin:.3f} N.",
         f"Sampled patients: N = {SAMPLES}, seed {SEED}, packaged spreads "
         "(`model/data/uncertainty.toml`); Morris design "
         f"{program.settings.uncertainty.sensitivity_trajectories} trajectories "
         f"→ {evaluations} model evaluations in all.",
         "",
-        "| run | wall time (s) |",
-        "|---|---|",
-        f"| baseline: nominal certificate (1 model) | {t_nominal:.2f} |",
-        f"| N = {SAMPLES} + Morris, this process | {t_local:.1f} |",
-        f"| N = {SAMPLES} + Morris, Dask LocalCluster 2 workers (start-up included) | {t_dask:.1f} |",
-        f"| N = {LARGE_SAMPLES} + Morris, the same Dask cluster (started) | {t_large:.1f} |",
+        "| run | CPU time (s) | wall time (s) |",
+        "|---|---:|---:|",
+        *rows,
         "",
-        f"Dask result identical to the in-process one: {same}.",
+        f"Dask result identical to the in-process one: {same}. Unbalanced of {SAMPLES}: "
+        f"{unbalanced[True]} solved to least squares, {unbalanced[False]} stopped at the proof, "
+        f"{r['unbalanced_samples']} in the certificate.",
         "",
         f"N = {LARGE_SAMPLES}: P(exceed) = {large['limits'][SHEAR]['p_exceed']:.3f} "
         f"(CI {large['limits'][SHEAR]['p_exceed_ci95'][0]:.3f}–"
