@@ -204,3 +204,30 @@ def test_robust_design_keeps_the_limits_on_its_scenarios() -> None:
     record = program.to_dict()["search"]["robust"]
     assert record["scenarios_feasible"] >= scenarios.required
     assert record["required_peak_shear_N"] <= settings.limits.knee_shear_N - 1.0 + 1e-9
+
+
+def test_online_target_can_keep_the_robust_margin() -> None:
+    """``[online] keep_robust_margin``: the corrector aims at the limit less the larger of its
+    own margin and the robust design's nominal shear margin; off by default, and a nominal
+    design keeps the plain online margin."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from test_safety_export import hand_built_program
+
+    from rehabplan.online import Corrector, OnlineSettings
+    from rehabplan.online.robust_margin import run_time_shear_margin_N
+
+    nominal = hand_built_program()
+    limit = nominal.settings.limits.knee_shear_N
+    robust = replace(
+        nominal, evidence={**nominal.evidence, "robust": {"nominal_shear_margin_N": 9.0}}
+    )
+    keep = OnlineSettings(keep_robust_margin=True)
+    assert Corrector(robust, keep).shear_target_N == pytest.approx(limit - 9.0)
+    assert run_time_shear_margin_N(robust, OnlineSettings()) == OnlineSettings().shear_margin_N
+    assert run_time_shear_margin_N(nominal, keep) == keep.shear_margin_N
+    wide = OnlineSettings(keep_robust_margin=True, shear_margin_N=12.0)
+    assert run_time_shear_margin_N(robust, wide) == 12.0
+    loaded = SimpleNamespace(record={"search": {"robust": {"nominal_shear_margin_N": 7.5}}})
+    assert run_time_shear_margin_N(loaded, keep) == 7.5

@@ -81,6 +81,7 @@ from rehabplan.online.path import (
     plan_descent,
     plan_stop,
 )
+from rehabplan.online.robust_margin import run_time_shear_margin_N
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.program import DesignedProgram
 from rehabplan.units import DEG
@@ -275,7 +276,9 @@ class Corrector:
                 f"online: descent_speed_deg_s = {online.descent_speed_deg_s:g} is faster than the program's speed limit limits.max_speed_deg_s = {settings.limits.max_speed_deg_s:g}"
             )
         self.shear_limit_N = settings.limits.knee_shear_N
-        self.shear_target_N = settings.limits.knee_shear_N - online.shear_margin_N
+        self.shear_target_N = settings.limits.knee_shear_N - run_time_shear_margin_N(
+            program, online
+        )
         if self.shear_target_N <= 0.0:
             raise ConfigError("online: shear_margin_N must be below limits.knee_shear_N")
         self.max_force_N = settings.robot.max_force_N

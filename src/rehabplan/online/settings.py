@@ -28,6 +28,11 @@ class OnlineSettings(Record):
     shear_margin_N: Finite = Field(2.0, ge=0.0)
     """The corrected force aims at ``knee_shear_N − shear_margin_N`` (N): room for the error of
     the tabulated shear model."""
+    keep_robust_margin: bool = False
+    """For a robust design (``search.robust`` in ``program.json``): aim at the limit less the
+    larger of ``shear_margin_N`` and the design's ``nominal_shear_margin_N``, so that corrections
+    do not spend the headroom the design keeps for model error
+    (:mod:`rehabplan.online.robust_margin`)."""
     blend_acceleration_deg_s2: Finite = Field(300.0, gt=0.0, le=20000.0)
     """Largest |joint acceleration| of a re-planned blend back to the program (deg/s²), or the
     program's own peak if that is higher: a gentle return, slower than the stop's limit, so
