@@ -231,3 +231,25 @@ def test_online_target_can_keep_the_robust_margin() -> None:
     assert run_time_shear_margin_N(robust, wide) == 12.0
     loaded = SimpleNamespace(record={"search": {"robust": {"nominal_shear_margin_N": 7.5}}})
     assert run_time_shear_margin_N(loaded, keep) == 7.5
+
+
+def test_report_names_the_robust_margin() -> None:
+    """The report's uncertainty section says which margin the robust scenarios kept."""
+    from dataclasses import replace
+
+    from test_safety_export import hand_built_program
+
+    from rehabplan.report.html import render_report
+
+    program = hand_built_program()
+    record = {
+        "scenarios": 16,
+        "required": 16,
+        "margin_N": 4.0,
+        "required_peak_shear_N": 20.5,
+        "nominal_shear_margin_N": 11.0,
+    }
+    text = render_report(replace(program, evidence={"robust": record}), None)
+    assert "limit less a 4 N margin was held on 16 of 16" in text
+    plain = render_report(replace(program, evidence={"robust": {**record, "margin_N": 0.0}}), None)
+    assert "knee-shear limit was held on 16 of 16" in plain

@@ -268,8 +268,9 @@ def _densely_feasible(
         robust = problem.robust
         nominal_ok = isinstance(evaluations[0], Evaluation) and evaluations[0].feasible
         fails = ", and it breaks a limit on too many of them" if nominal_ok else ""
+        margin = f" (the shear {robust.margin_N:g} N below its limit)" if robust.margin_N else ""
         detail += (
-            f"; robust design: a plan must also keep the limits on {robust.required} of "
+            f"; robust design: a plan must also keep the limits{margin} on {robust.required} of "
             f"{len(robust.contexts)} robust scenarios{fails}"
         )
     raise InfeasibleError(

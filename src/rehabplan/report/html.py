@@ -215,8 +215,10 @@ def _uncertainty_section(program: Program, stored: StoredUncertainty | None) -> 
     parts = ["<h2>Model uncertainty</h2>"]
     robust = program.evidence.get("robust")
     if robust is not None:
+        margin = robust.get("margin_N", 0.0)
+        held = f" less a {margin:g} N margin" if margin else ""
         parts.append(
-            f"<p>Robust design: the knee-shear limit was held on {robust['required']} of "
+            f"<p>Robust design: the knee-shear limit{held} was held on {robust['required']} of "
             f"{robust['scenarios']} sampled patient models (their peak shear "
             f"{robust['required_peak_shear_N']:.1f} N at that order); the program keeps "
             f"{robust['nominal_shear_margin_N']:.1f} N of shear margin on the nominal model.</p>"
