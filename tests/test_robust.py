@@ -54,14 +54,18 @@ def test_bad_robust_settings_name_the_field(robust: dict, field: str) -> None:
         settings_from_dict({"robust": robust})
 
 
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [("quantile = 1.5", "robust.quantile"), ("margin_N = -2.0", "robust.margin_N")],
+)
 def test_cli_design_with_bad_robust_settings_exits_2(
-    tmp_path: Path, capsys: pytest.CaptureFixture
+    tmp_path: Path, capsys: pytest.CaptureFixture, body: str, field: str
 ) -> None:
     toml = tmp_path / "s.toml"
-    toml.write_text("[robust]\nscenarios = 16\nquantile = 1.5\n", encoding="utf-8")
+    toml.write_text(f"[robust]\nscenarios = 16\n{body}\n", encoding="utf-8")
     out = tmp_path / "out"
     assert main(["design", "--settings", str(toml), "--out", str(out)]) == 2
-    assert "robust.quantile" in capsys.readouterr().err.replace("\n", "")
+    assert field in capsys.readouterr().err.replace("\n", "")
     assert not out.exists()
 
 
