@@ -11,9 +11,9 @@ it exceeds every model-dependent limit and its peak values count as infinite in 
 (JSON ``null``), never a silent skip.  The certificate's samples therefore stop each frame's
 static optimisation at the proof that it is infeasible (``least_squares=False``, which solves
 feasible frames identically); only the Morris runs, whose response is the peak shear of the
-least-squares forces even when unbalanced, solve infeasible frames to the end.  Global sensitivity of the peak knee shear to each
-parameter group is Morris's μ* (SALib, grouped elementary effects on the central 95 % range of
-every draw).
+least-squares forces even when unbalanced, solve infeasible frames to the end.  Global
+sensitivity of the peak knee shear to each parameter group is Morris's μ* (SALib, grouped
+elementary effects on the central 95 % range of every draw).
 """
 
 from __future__ import annotations
