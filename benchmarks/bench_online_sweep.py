@@ -1,18 +1,21 @@
-"""Benchmark: the online corrector's perturbation sweep on programs from both optimisers (issue 18).
+"""Benchmark: the online corrector's perturbation sweep on the demo program and the quick design
+(issue 18).
 
-For the standard 175 cm / 70 kg male, three programs: the quick GA design of
-``tests/test_online.py`` (seed 2), the demo's GA design (paper settings, seed 1) and a CMA-ES
-design with the same settings and seed.  Each runs every perturbation scenario
-(``knee_extensor_spasm``, ``sudden_flexion``, ``voluntary_push``) for seeds 0–9 on the simulated
-patient, from 50 ms before the onset to 1.5 s after the disturbance ends, as the seed-sweep test
-does.  Reported per program and scenario: runs back in ``tracking`` at the end; the largest
-certified (commanded) shear while moving; the largest simulated-leg shear outside the
-disturbance and its 0.4 s spring-back (stops' decelerations excluded); runs that stopped.
+For the standard 175 cm / 70 kg male, two programs: the demo's (``rehabplan demo``: default
+settings, CMA-ES, ``DEMO_SEED``) and the quick GA design of ``tests/test_online.py`` (seed 2).
+Each runs every perturbation scenario (``knee_extensor_spasm``, ``sudden_flexion``,
+``voluntary_push``) for each seed on the simulated patient
+(:func:`rehabplan.online.sweep.perturbation_sweep`, the function the seed-sweep test uses),
+and each run is judged by :func:`rehabplan.online.sweep.verdict`: back in ``tracking`` at the
+end, the largest certified (commanded) shear while moving, the largest simulated-leg shear
+outside the disturbance and its 0.4 s spring-back (a stop's deceleration excluded), and why a
+run stopped.  Runs that miss the criterion are listed one by one.
 
 Also the cost of ``[robot] online_margin_N`` (2 N): each program's plan re-evaluated (its force
 redesigned) with the margin at 0, E and η against the program's own.
 
-Writes ``benchmarks/results/online_sweep.md`` and prints it.  CPU time per program is
+Usage: ``python benchmarks/bench_online_sweep.py [SEEDS]`` (default 10: seeds 0–9).  Writes
+``benchmarks/results/online_sweep.md`` and prints it.  CPU time per program is
 ``time.process_time``; the machine is shared, so wall-clock figures are pessimistic.
 """
 
@@ -31,18 +34,16 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
+from rehabplan.cli import DEMO_SEED  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
 from rehabplan.evaluation import Evaluation, evaluate_plans  # noqa: E402
-from rehabplan.online import (  # noqa: E402
-    SCENARIOS,
-    Kind,
-    KneeShearModel,
-    KneeTable,
-    State,
-    make_scenario,
-    simulate,
+from rehabplan.online.sweep import (  # noqa: E402
+    ACTUAL_TOLERANCE_N,
+    PERTURBATIONS,
+    RunVerdict,
+    perturbation_sweep,
+    verdict,
 )
-from rehabplan.online.corrector import STOPPING  # noqa: E402
 from rehabplan.settings import Settings, settings_from_dict  # noqa: E402
 
 PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
@@ -50,50 +51,7 @@ QUICK = {
     "ga": {"population_size": 16, "max_generations": 4},
     "exercise": {"samples_per_cycle": 64, "search_samples_per_cycle": 32},
 }
-SEEDS = range(10)
-PERTURBATIONS = tuple(n for n in SCENARIOS if make_scenario(n, 9.0).kind is Kind.PERTURBATION)
-LEAD_S, SETTLE_S, SPRING_BACK_S = 0.05, 1.5, 0.4
-"""Simulated before the onset, after the disturbance, and excluded after it (s)."""
 OUT = Path(__file__).parent / "results" / "online_sweep.md"
-
-
-def sweep(program: rp.Program) -> dict[str, list]:
-    """Every perturbation for every seed: the logs, by scenario name."""
-    ev, model, s = program.designed, program.model, program.settings
-    knee = KneeShearModel(KneeTable.build(ev, model, s), model, s)
-    logs: dict[str, list] = {name: [] for name in PERTURBATIONS}
-    for seed in SEEDS:
-        scenarios = [make_scenario(name, ev.cycle.period, seed=seed) for name in PERTURBATIONS]
-        start = min(x.onset_s for x in scenarios) - LEAD_S
-        duration = max(x.end_s for x in scenarios) - start + SETTLE_S
-        for log in simulate(
-            program,
-            scenarios,
-            duration,
-            start_s=start,
-            seed=seed,
-            knee=knee,
-            actual_shear=True,
-        ):
-            logs[log.scenario.name].append(log)
-    return logs
-
-
-def summary(logs: list) -> tuple[int, float, float, int]:
-    """Runs back in tracking, peak certified shear moving (N), peak simulated shear settled
-    (N), runs that stopped."""
-    back, command, actual, stopped = 0, 0.0, 0.0, 0
-    for log in logs:
-        s = log.scenario
-        back += int(log.state[-1] is State.TRACKING and log.aborted is None)
-        stopped += int(any(e.state in STOPPING for e in log.events))
-        moving = np.array([x not in STOPPING for x in log.state])
-        command = max(command, float(np.nanmax(log.knee_shear_command_N[moving])))
-        settled = ((log.time_s < s.onset_s) | (log.time_s > s.end_s + SPRING_BACK_S)) & np.array(
-            [x is not State.SAFE_STOP for x in log.state]
-        )
-        actual = max(actual, float(np.nanmax(log.knee_shear_actual_N[settled])))
-    return back, command, actual, stopped
 
 
 def margin_cost(program: rp.Program) -> tuple[float, float, float, float]:
@@ -111,26 +69,55 @@ def margin_cost(program: rp.Program) -> tuple[float, float, float, float]:
     )
 
 
+def _row(label: str, name: str, runs: list[RunVerdict], limit: float) -> str:
+    back = sum(v.back for v in runs)
+    meets = sum(v.meets(limit) for v in runs)
+    relative = sum(v.meets_over_reference(limit) for v in runs)
+    command = max(v.command_peak_N for v in runs)
+    settled = [v.settled_peak_N for v in runs]
+    nominal = [v.reference_peak_N for v in runs]
+    stopped = sum(v.stopped is not None for v in runs)
+    return (
+        f"| {label} | {name} | {back}/{len(runs)} | {command:.1f} | {min(settled):.1f}–{max(settled):.1f} "
+        f"| {min(nominal):.1f}–{max(nominal):.1f} | {stopped} | {meets}/{len(runs)} | {relative}/{len(runs)} |"
+    )
+
+
+def _miss(label: str, v: RunVerdict, limit: float) -> str:
+    why = []
+    if not v.back:
+        why.append(f"not back to tracking ({v.stopped})")
+    if v.command_peak_N > limit:
+        why.append(f"certified shear {v.command_peak_N:.1f} N")
+    if v.settled_peak_N > limit + ACTUAL_TOLERANCE_N:
+        why.append(
+            f"simulated shear {v.settled_peak_N:.1f} N at {v.settled_peak_t_s:+.2f} s from the disturbance's end "
+            f"(the unperturbed run with the same noise: {v.reference_peak_N:.1f} N on the same steps)"
+        )
+    return f"- {label}, {v.scenario}, seed {v.seed}: " + "; ".join(why)
+
+
 def main() -> None:
+    seeds = range(int(sys.argv[1]) if len(sys.argv) > 1 else 10)
     programs = {
-        "quick GA (seed 2)": lambda: design(PATIENT, settings_from_dict(QUICK), seed=2),
-        "demo GA (seed 1)": lambda: design(PATIENT, Settings(), seed=1),
-        "CMA-ES (seed 1)": lambda: design(PATIENT, Settings(), optimizer="cmaes", seed=1),
+        f"demo (CMA-ES, seed {DEMO_SEED})": lambda: design(PATIENT, Settings(), seed=DEMO_SEED),
+        "quick GA (seed 2)": lambda: design(
+            PATIENT, settings_from_dict(QUICK), optimizer="ga", seed=2
+        ),
     }
-    rows, costs = [], []
+    rows, misses, costs = [], [], []
     total = time.perf_counter()
     for label, make in programs.items():
         program = make()
-        cpu = time.process_time()
-        logs = sweep(program)
-        cpu = time.process_time() - cpu
         limit = program.settings.limits.knee_shear_N
+        cpu = time.process_time()
+        logs = perturbation_sweep(program, seeds)
+        cpu = time.process_time() - cpu
+        nominal = dict(logs["nominal"])
         for name in PERTURBATIONS:
-            back, command, actual, stopped = summary(logs[name])
-            rows.append(
-                f"| {label} | {name} | {back}/{len(SEEDS)} | {command:.1f} | {actual:.1f} "
-                f"| {stopped} | {'yes' if back >= 9 and command <= limit and actual <= limit + 2.0 else 'no'} |"
-            )
+            runs = [verdict(log, seed, nominal[seed]) for seed, log in logs[name]]
+            rows.append(_row(label, name, runs, limit))
+            misses += [_miss(label, v, limit) for v in runs if not v.meets(limit)]
         e0, eta0, e2, eta2 = margin_cost(program)
         costs.append(
             f"| {label} | {program.designed.cycle.period:.2f} | {e0:.4g} | {e2:.4g} | {100 * (e2 / e0 - 1):+.1f} % "
@@ -139,19 +126,28 @@ def main() -> None:
         print(label, "done", flush=True)
     text = "\n".join(
         [
-            "# Online corrector: perturbations over seeds 0–9, GA and CMA-ES programs",
+            f"# Online corrector: perturbations over seeds 0–{seeds[-1]}, demo and quick programs",
             "",
             "Standard 175 cm / 70 kg male; shear limit 25 N; each run from 50 ms before the onset "
-            "to 1.5 s after the disturbance. Criterion (the seed-sweep test): back in tracking in "
-            "≥ 9 of 10, certified shear ≤ 25 N while moving, simulated shear ≤ 27 N outside the "
-            "disturbance and its 0.4 s spring-back.",
+            "to 1.5 s after the disturbance (`rehabplan.online.sweep`). A run meets the criterion "
+            "(issue 18, item 4) when it ends back in tracking, its certified shear stays ≤ 25 N "
+            f"while moving and the simulated leg's own shear ≤ {25 + ACTUAL_TOLERANCE_N:g} N "
+            "outside the disturbance and its 0.4 s spring-back (*meet*). Each seed also runs "
+            "`nominal` in lockstep with the same sensor and muscle noise (common random numbers); "
+            "*meet over nominal* measures the settled shear against max(25 N, the nominal run's "
+            "peak on the same steps) + 2 N: what the perturbation and the recovery add, the "
+            "patient's own muscle noise (0.3 N·m) set aside.",
             f"Machine: {platform.machine()}, Python {sys.version.split()[0]}, numpy {np.__version__}, "
             "one thread, a shared 2-core VM.",
             "",
-            "| program | scenario | back to tracking | peak certified shear (N) | peak simulated shear, settled (N) | runs that stopped | meets |",
-            "|---|---|---:|---:|---:|---:|---|",
+            "| program | scenario | back to tracking | peak certified shear (N) | simulated shear, settled, range over seeds (N) | nominal run, same steps (N) | runs that stopped | meet | meet over nominal |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
             *rows,
             "",
+            "Runs that miss the criterion:" if misses else "Every run meets the criterion.",
+            "",
+            *misses,
+            *([""] if misses else []),
             "Cost of `[robot] online_margin_N` = 2 N: each program's plan re-evaluated (force "
             "redesigned) with the margin at 0 (baseline) and as designed.",
             "",

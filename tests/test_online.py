@@ -42,6 +42,13 @@ from rehabplan.online import (
 )
 from rehabplan.online.correction import min_norm_step, relaxed_hold_force
 from rehabplan.online.corrector import STOPPING
+from rehabplan.online.sweep import (
+    ACTUAL_TOLERANCE_N,
+    PERTURBATIONS,
+    perturbation_sweep,
+    settled_steps,
+    verdict,
+)
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
@@ -69,9 +76,6 @@ HOLD_S = 1.0
 TABLE_TOLERANCE_N = 0.5
 """Largest difference between the tabulated shear model and the full model (N); the corrector
 keeps ``shear_margin_N`` = 2 N of room for it."""
-ACTUAL_TOLERANCE_N = 2.0
-"""How far over the limit the simulated leg's own knee shear may go outside a perturbation
-(N): the leg lags the commanded state, and the tabulated model's own error."""
 OFF_PROGRAM_TOLERANCE_N = 1.0
 """The same over random states of the whole grid, far from the program (N): the multilinear
 interpolation's error grows with the distance from the program's states and with the shear."""
@@ -113,20 +117,6 @@ def runs(program, knee, start_s):
     logs = simulate(program, perturbed, PERTURBED_S, **kw)
     logs += simulate(program, faulted, FAULTED_S, **kw)
     return {log.scenario.name: log for log in logs}
-
-
-SPRING_BACK_S = 0.4
-"""Time after a disturbance ends while the leg, pushed off the blend it follows, springs back
-to it (s): the simulated shear then still exceeds the limit (up to ~40 N after a sudden
-flexion), not counted as settled."""
-
-
-def _settled(log) -> np.ndarray:
-    """Steps outside the scenario's disturbance and the leg's spring-back after it, and
-    outside the deceleration of a stop (the robot stiffening while the leg still moves)."""
-    s = log.scenario
-    outside = (log.time_s < s.onset_s) | (log.time_s > s.end_s + SPRING_BACK_S)
-    return outside & np.array([x is not State.SAFE_STOP for x in log.state])
 
 
 def reference_shear(
@@ -178,11 +168,13 @@ def test_commanded_state_shear_is_within_the_limit_unless_stopping(
     moving = np.array([s not in STOPPING for s in log.state])
     assert moving[0] and np.all(log.knee_shear_command_N[moving] <= limit)
     assert np.all(np.isnan(log.knee_shear_command_N[~moving]))
-    # the simulated leg itself, outside the disturbance, holds included; after a perturbation
-    # it is not met yet (the robot's impedance loads on a lagging leg, which the certificate
-    # does not see, take it to about 29 N): the seed sweep below, an xfail, asserts it there
-    if log.scenario.kind is not Kind.PERTURBATION:
-        assert np.nanmax(log.knee_shear_actual_N[_settled(log)]) <= limit + ACTUAL_TOLERANCE_N
+    # the simulated leg itself, outside the disturbance (holds included): within the limit, or
+    # after a perturbation within what the unperturbed run with the same muscle noise reaches
+    # on the same steps (the noise alone takes a program near its limit over it), + 2 N
+    ceiling = limit
+    if log.scenario.kind is Kind.PERTURBATION:
+        ceiling = max(limit, verdict(log, 0, runs["nominal"]).reference_peak_N)
+    assert np.nanmax(log.knee_shear_actual_N[settled_steps(log)]) <= ceiling + ACTUAL_TOLERANCE_N
     rows = np.flatnonzero(moving)[::10]
     shear, feasible = reference_shear(
         program,
@@ -970,11 +962,37 @@ def test_the_corrector_reads_model_settings_and_plan_from_the_program_alone(
         Corrector(program.designed, knee=knee)  # type: ignore[arg-type]
 
 
-# ---- perturbations over seeds 0–9 on the demo program and a quick design ----------------------
-PERTURBATIONS = tuple(n for n in SCENARIOS if make_scenario(n, 9.0).kind is Kind.PERTURBATION)
-SEEDS = range(10)
-SETTLE_S = 1.5
-"""Simulated time after the last perturbation ends, for the rejoin (s)."""
+# ---- perturbations over seeds on the demo program and a quick design ----------------------
+SWEEP_SEEDS = (1,)
+"""The CI's share of the seed sweep (seed 0 is the ``runs`` fixture's): one more seed on the
+quick design, about half a minute; ``benchmarks/bench_online_sweep.py`` runs seeds 0–9 on
+the demo program and the quick design."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SWEEP_SEEDS)
+def test_perturbations_return_to_the_program_within_the_limit(program, knee, seed: int) -> None:
+    """Each perturbation ends back in tracking, its commanded shear within the limit while
+    moving and the simulated leg's own shear, outside the disturbance, within the limit (or
+    the unperturbed run's with the same noise) + 2 N."""
+    limit = program.settings.limits.knee_shear_N
+    logs = perturbation_sweep(program, [seed], knee=knee)
+    nominal = dict(logs["nominal"])
+    for name in PERTURBATIONS:
+        for s, log in logs[name]:
+            result = verdict(log, s, nominal[s])
+            assert result.back, (name, result)
+            assert result.command_peak_N <= limit, (name, result)
+            assert result.meets_over_reference(limit), (name, result)
+
+
+XFAIL_SWEEP = (
+    "issue 18 item 4 is not met on the demo program (benchmarks/results/online_sweep.md): "
+    "every sudden flexion stops during the disturbance, where no force within the robot's "
+    "limit certifies the measured state within 25 N, and the patient's own muscle noise "
+    "(0.3 N·m) takes the simulated shear to 27-33 N outside the window, the unperturbed run "
+    "with the same noise as well; about 15 min of CPU per program, so not run"
+)
 
 
 @pytest.fixture(scope="module")
@@ -985,63 +1003,21 @@ def demo_program():
     return design(PATIENT, Settings(), seed=DEMO_SEED)
 
 
-def _sweep(program) -> dict[str, list]:
-    knee = KneeShearModel(
-        KneeTable.build(program.designed, program.model, program.settings),
-        program.model,
-        program.settings,
-    )
-    period = program.designed.cycle.period
-    logs: dict[str, list] = {name: [] for name in PERTURBATIONS}
-    for seed in SEEDS:
-        scenarios = [make_scenario(name, period, seed=seed) for name in PERTURBATIONS]
-        start = min(s.onset_s for s in scenarios) - 0.05
-        duration = max(s.end_s for s in scenarios) - start + SETTLE_S
-        for log in simulate(
-            program,
-            scenarios,
-            duration,
-            start_s=start,
-            seed=seed,
-            knee=knee,
-            actual_shear=True,
-        ):
-            logs[log.scenario.name].append(log)
-    return logs
-
-
-@pytest.fixture(scope="module")
-def sweeps(request) -> dict[str, dict[str, list]]:
-    """Each program's sweep, run when a test first asks for it."""
-
-    class Lazy(dict):
-        def __missing__(self, which: str) -> dict[str, list]:
-            fixture = "program" if which == "quick" else "demo_program"
-            self[which] = _sweep(request.getfixturevalue(fixture))
-            return self[which]
-
-    return Lazy()
-
-
 @pytest.mark.slow
-@pytest.mark.xfail(
-    run=False,
-    reason="issue 18 is open: over seeds 0-9 some perturbations still end in a safe stop (a "
-    "sudden flexion whose measured state no force certifies within 25 N, a voluntary push "
-    "resisted to the robot's 200 N force limit on the demo program) and the simulated shear "
-    "reaches 27-29.5 N outside the window on some seeds; run with --runxfail (about 25 min of "
-    "CPU for both programs); benchmarks/bench_online_sweep.py reports it per program",
-)
-@pytest.mark.parametrize("which", ["quick", "demo"])
-@pytest.mark.parametrize("name", PERTURBATIONS)
-def test_perturbations_over_seeds_return_to_the_program_within_the_limit(
-    sweeps, program, which: str, name: str
+@pytest.mark.xfail(run=False, reason=XFAIL_SWEEP)
+@pytest.mark.parametrize("which", ["program", "demo_program"])
+def test_perturbations_over_seeds_0_to_9_meet_the_issue_criterion(
+    request: pytest.FixtureRequest, which: str
 ) -> None:
+    """Issue 18, item 4, over seeds 0–9: back to tracking in at least 9 of 10 runs, the
+    commanded shear never over the limit, the simulated shear within the limit + 2 N outside
+    the disturbance (about 15 min of CPU per program; the benchmark reports it per run)."""
+    program = request.getfixturevalue(which)
     limit = program.settings.limits.knee_shear_N
-    logs = sweeps[which][name]
-    back = [log for log in logs if log.state[-1] is State.TRACKING and log.aborted is None]
-    assert len(back) >= 9, [log.events[-1] for log in logs if log not in back]
-    for log in logs:
-        moving = np.array([x not in STOPPING for x in log.state])
-        assert np.all(log.knee_shear_command_N[moving] <= limit)
-        assert np.nanmax(log.knee_shear_actual_N[_settled(log)]) <= limit + ACTUAL_TOLERANCE_N
+    logs = perturbation_sweep(program, range(10), reference=False)
+    for name in PERTURBATIONS:
+        results = [verdict(log, seed) for seed, log in logs[name]]
+        assert sum(r.back for r in results) >= 9, (name, results)
+        for r in results:
+            assert r.command_peak_N <= limit, r
+            assert r.settled_peak_N <= limit + ACTUAL_TOLERANCE_N, r

@@ -59,9 +59,15 @@ def _all_present(items: tuple[_T | None, ...]) -> tuple[_T, ...] | None:
     return present if len(present) == len(items) else None
 
 
-SEARCH_STEPS_N = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+SEARCH_STEPS_N = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
 """Step lengths (N) of :func:`correct_force`'s derivative-free fallback, shortest first (the
 force changes as little as it can)."""
+_CUBE = np.array([d for d in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(d)])
+SEARCH_DIRECTIONS = _CUBE / np.linalg.norm(_CUBE, axis=1)[:, None]
+"""The 26 unit directions of :func:`_search_step`: toward the faces, edges and corners of a
+cube about the force.  Along the three axes alone the search stalled at a local minimum of the
+shear (27.0 N on the demo program after a sudden flexion) where a force 35 N away along a
+diagonal gives 17 N (issue 18)."""
 
 
 def _search_step(
@@ -70,14 +76,14 @@ def _search_step(
     starts: tuple[np.ndarray | None, ...],
     worst_N: float,
 ) -> tuple[np.ndarray, tuple[KneeState, ...]] | None:
-    """The force change along ±x, ±y, ±z that lowers the worst state's ‖shear‖ most below
-    ``worst_N`` (N), at the shortest of :data:`SEARCH_STEPS_N` where one does, with the states
-    there; ``None`` if none does (a compass search: it needs no slope, so it gets past a kink
-    in the shear)."""
+    """The force change along one of :data:`SEARCH_DIRECTIONS` that lowers the worst state's
+    ‖shear‖ most below ``worst_N`` (N), at the shortest of :data:`SEARCH_STEPS_N` where one
+    does, with the states there; ``None`` if none does (a pattern search: it needs no slope,
+    so it gets past a kink in the shear)."""
     for size in SEARCH_STEPS_N:
         best: tuple[np.ndarray, tuple[KneeState, ...]] | None = None
         best_N = worst_N
-        for direction in np.concatenate([np.eye(3), -np.eye(3)]):
+        for direction in SEARCH_DIRECTIONS:
             step = size * direction
             trial = _all_present(solve(force + step, starts))
             if trial is None:
@@ -111,7 +117,7 @@ def correct_force(
     converges in a step or two; a step that does not lower the worst shear is halved (at most
     :data:`BACKTRACKS` times), so each accepted step improves.  Where the slopes mislead (the
     shear kinks where a muscle group switches on or off, and the Newton step overshoots even
-    halved) a compass step along the force axes takes its place (:func:`_search_step`): without
+    halved) a pattern step toward a cube's faces, edges or corners takes its place (:func:`_search_step`): without
     it a force 20 N away that brings the shear to zero went unfound and a perturbation ended in
     a stop (issue 18).  Steps stop once every state is
     within the target, or after ``iterations``; the

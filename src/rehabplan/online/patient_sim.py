@@ -304,7 +304,9 @@ def simulate(
     duration_s : float
         Simulated time (s).
     seed : int
-        Seed of the sensor and muscle noise (each run gets its own stream).
+        Seed of the sensor and muscle noise.  Every run draws the same stream (common random
+        numbers): the runs of one call differ by their scenarios alone, so that a run can be
+        compared with the unperturbed one step by step.
     sim : SimulationSettings, optional
         Step, impedance and noise.
     correctors : list[Corrector], optional
@@ -334,7 +336,7 @@ def simulate(
     joint_names = _plan_joints(evaluation)
     p, m = len(scenarios), patient.joints.size
     steps = int(round(duration_s / sim.dt_s))
-    rngs = [np.random.default_rng([seed, i]) for i in range(p)]
+    rngs = [np.random.default_rng(seed) for _ in range(p)]
     q0, qd0, _ = correctors[0].path.state(start_s)
     q, qd = np.tile(q0, (p, 1)), np.tile(qd0, (p, 1))
     applied = np.tile(correctors[0].design_force(start_s), (p, 1))
