@@ -14,8 +14,12 @@ run stopped.  Runs that miss the criterion are listed one by one.
 Also the cost of ``[robot] online_margin_N`` (2 N): each program's plan re-evaluated (its force
 redesigned) with the margin at 0, E and η against the program's own.
 
-Usage: ``python benchmarks/bench_online_sweep.py [SEEDS]`` (default 10: seeds 0–9).  Writes
-``benchmarks/results/online_sweep.md`` and prints it.  CPU time per program is
+Usage: ``python benchmarks/bench_online_sweep.py [SEEDS] [--muscle-noise N_M] [--designs DIR]``
+(default 10: seeds 0–9, and the simulated patient's default muscle noise; ``DIR/demo`` and
+``DIR/quick``, design folders of the same programs, are reused instead of designing them).
+The two programs run in two processes.  Writes
+``benchmarks/results/online_sweep.md`` (with the default noise; prints only otherwise) and
+prints it.  CPU time per program is
 ``time.process_time``; the machine is shared, so wall-clock figures are pessimistic.
 """
 
@@ -26,9 +30,11 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
+import argparse  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -37,6 +43,7 @@ import rehabplan as rp  # noqa: E402
 from rehabplan.cli import DEMO_SEED  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
 from rehabplan.evaluation import Evaluation, evaluate_plans  # noqa: E402
+from rehabplan.online import SimulationSettings  # noqa: E402
 from rehabplan.online.sweep import (  # noqa: E402
     ACTUAL_TOLERANCE_N,
     PERTURBATIONS,
@@ -44,6 +51,7 @@ from rehabplan.online.sweep import (  # noqa: E402
     perturbation_sweep,
     verdict,
 )
+from rehabplan.program import DesignedProgram  # noqa: E402
 from rehabplan.settings import Settings, settings_from_dict  # noqa: E402
 
 PATIENT = rp.Patient(height_m=1.75, mass_kg=70.0, sex="male", side="right")
@@ -54,7 +62,7 @@ QUICK = {
 OUT = Path(__file__).parent / "results" / "online_sweep.md"
 
 
-def margin_cost(program: rp.Program) -> tuple[float, float, float, float]:
+def margin_cost(program: DesignedProgram) -> tuple[float, float, float, float]:
     """E (N·s) and η of the program's plan with the online margin at 0 and as designed."""
     s = program.settings
     zero = s.model_copy(update={"robot": s.robot.model_copy(update={"online_margin_N": 0.0})})
@@ -97,33 +105,73 @@ def _miss(label: str, v: RunVerdict, limit: float) -> str:
     return f"- {label}, {v.scenario}, seed {v.seed}: " + "; ".join(why)
 
 
+PROGRAMS = {
+    "demo": f"demo (CMA-ES, seed {DEMO_SEED})",
+    "quick": "quick GA (seed 2)",
+}
+"""Each program's key (its folder under ``--designs``) and label."""
+
+
+def _program(key: str, designs: Path | None) -> DesignedProgram:
+    """The program ``key``: read from ``designs/key`` if that folder holds a design (e.g. from
+    an earlier run of ``rehabplan design``), else designed here."""
+    if designs is not None and (designs / key / "program.json").exists():
+        return rp.load_design(designs / key)
+    if key == "demo":
+        return design(PATIENT, Settings(), seed=DEMO_SEED)
+    return design(PATIENT, settings_from_dict(QUICK), optimizer="ga", seed=2)
+
+
+def _sweep_program(
+    key: str, seeds: range, sim: SimulationSettings, designs: Path | None
+) -> tuple[list[str], list[str], str]:
+    """One program's table rows, missed runs and margin-cost row."""
+    label = PROGRAMS[key]
+    program = _program(key, designs)
+    limit = program.settings.limits.knee_shear_N
+    cpu = time.process_time()
+    logs = perturbation_sweep(program, seeds, sim=sim)
+    cpu = time.process_time() - cpu
+    nominal = dict(logs["nominal"])
+    rows, misses = [], []
+    for name in PERTURBATIONS:
+        runs = [verdict(log, seed, nominal[seed]) for seed, log in logs[name]]
+        rows.append(_row(label, name, runs, limit))
+        misses += [_miss(label, v, limit) for v in runs if not v.meets(limit)]
+    e0, eta0, e2, eta2 = margin_cost(program)
+    cost = (
+        f"| {label} | {program.designed.cycle.period:.2f} | {e0:.4g} | {e2:.4g} | {100 * (e2 / e0 - 1):+.1f} % "
+        f"| {100 * eta0:.2f} % | {100 * eta2:.2f} % | {cpu:.0f} |"
+    )
+    print(label, "done", flush=True)
+    return rows, misses, cost
+
+
 def main() -> None:
-    seeds = range(int(sys.argv[1]) if len(sys.argv) > 1 else 10)
-    programs = {
-        f"demo (CMA-ES, seed {DEMO_SEED})": lambda: design(PATIENT, Settings(), seed=DEMO_SEED),
-        "quick GA (seed 2)": lambda: design(
-            PATIENT, settings_from_dict(QUICK), optimizer="ga", seed=2
-        ),
-    }
-    rows, misses, costs = [], [], []
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("seeds", nargs="?", type=int, default=10, help="seeds 0…N−1 (default 10)")
+    parser.add_argument(
+        "--muscle-noise", type=float, default=None, help="the patient's muscle noise (N·m)"
+    )
+    parser.add_argument(
+        "--designs",
+        type=Path,
+        default=None,
+        help="folder with the programs' design folders demo/ and quick/ to reuse",
+    )
+    args = parser.parse_args()
+    seeds = range(args.seeds)
+    sim = SimulationSettings()
+    if args.muscle_noise is not None:
+        sim = SimulationSettings(muscle_noise_N_m=args.muscle_noise)
     total = time.perf_counter()
-    for label, make in programs.items():
-        program = make()
-        limit = program.settings.limits.knee_shear_N
-        cpu = time.process_time()
-        logs = perturbation_sweep(program, seeds)
-        cpu = time.process_time() - cpu
-        nominal = dict(logs["nominal"])
-        for name in PERTURBATIONS:
-            runs = [verdict(log, seed, nominal[seed]) for seed, log in logs[name]]
-            rows.append(_row(label, name, runs, limit))
-            misses += [_miss(label, v, limit) for v in runs if not v.meets(limit)]
-        e0, eta0, e2, eta2 = margin_cost(program)
-        costs.append(
-            f"| {label} | {program.designed.cycle.period:.2f} | {e0:.4g} | {e2:.4g} | {100 * (e2 / e0 - 1):+.1f} % "
-            f"| {100 * eta0:.2f} % | {100 * eta2:.2f} % | {cpu:.0f} |"
-        )
-        print(label, "done", flush=True)
+    # one process per program (each single-threaded)
+    with ProcessPoolExecutor(max_workers=len(PROGRAMS)) as pool:
+        futures = [pool.submit(_sweep_program, key, seeds, sim, args.designs) for key in PROGRAMS]
+        parts = [future.result() for future in futures]
+    rows = [row for part in parts for row in part[0]]
+    misses = [miss for part in parts for miss in part[1]]
+    costs = [part[2] for part in parts]
     text = "\n".join(
         [
             f"# Online corrector: perturbations over seeds 0–{seeds[-1]}, demo and quick programs",
@@ -155,11 +203,15 @@ def main() -> None:
             "|---|---:|---:|---:|---:|---:|---:|---:|",
             *costs,
             "",
-            f"Total wall time {time.perf_counter() - total:.0f} s (designs included).",
+            f"Total wall time {time.perf_counter() - total:.0f} s (designs included unless reused), "
+            "the two programs in parallel.",
             "",
         ]
     )
-    OUT.write_text(text)
+    if args.muscle_noise is None:
+        OUT.write_text(text)
+    else:
+        print(f"(muscle noise {sim.muscle_noise_N_m:g} N·m, not written)")
     print(text)
 
 

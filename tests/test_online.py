@@ -986,6 +986,33 @@ def test_perturbations_return_to_the_program_within_the_limit(program, knee, see
             assert result.meets_over_reference(limit), (name, result)
 
 
+FAULT_SEEDS = (1, 2, 3)
+"""Seeds of the fault scenarios beyond the ``runs`` fixture's seed 0 (a few seconds each)."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", FAULT_SEEDS)
+def test_faults_over_seeds_end_held_within_the_limit(program, knee, seed: int) -> None:
+    """Every fault stops within bounded time and ends held at rest with a constant force, the
+    simulated leg's shear within the limit + 2 N through the hold."""
+    period = program.designed.cycle.period
+    scenarios = [make_scenario(n, period, seed=seed) for n in SCENARIOS]
+    faults = [s for s in scenarios if s.kind is Kind.FAULT]
+    start = faults[0].onset_s - LEAD_S
+    limit = program.settings.limits.knee_shear_N
+    for log in simulate(
+        program, faults, FAULTED_S, start_s=start, seed=seed, knee=knee, actual_shear=True
+    ):
+        s = log.scenario
+        stop, hold = log.first_time((State.SAFE_STOP,)), log.first_time((State.HOLDING,))
+        assert stop is not None and s.onset_s - 1e-9 <= stop <= s.onset_s + STOP_CYCLES * 1e-3
+        assert hold is not None and stop < hold <= s.onset_s + HOLD_S, s.name
+        held = log.time_s >= hold
+        assert all(x is State.HOLDING for x in np.array(log.state, dtype=object)[held])
+        assert np.ptp(log.force_command_N[held], axis=0).max() == 0.0
+        assert np.nanmax(log.knee_shear_actual_N[held]) <= limit + ACTUAL_TOLERANCE_N, s.name
+
+
 XFAIL_SWEEP = (
     "issue 18 item 4 is not met on the demo program (benchmarks/results/online_sweep.md): "
     "every sudden flexion stops during the disturbance, where no force within the robot's "
