@@ -1014,11 +1014,12 @@ def test_faults_over_seeds_end_held_within_the_limit(program, knee, seed: int) -
 
 
 XFAIL_SWEEP = (
-    "issue 18 item 4 is not met on the demo program (benchmarks/results/online_sweep.md): "
-    "every sudden flexion stops during the disturbance, where no force within the robot's "
-    "limit certifies the measured state within 25 N, and the patient's own muscle noise "
-    "(0.3 N·m) takes the simulated shear to 27-33 N outside the window, the unperturbed run "
-    "with the same noise as well; about 15 min of CPU per program, so not run"
+    "issue 18 item 4 is not met on the demo program (benchmarks/results/online_sweep.md, seeds "
+    "0-4): every sudden flexion stops during the disturbance, where no force within the robot's "
+    "limit certifies the flung leg's state within 25 N; a voluntary push stops on seed 1; the "
+    "patient's own muscle noise (0.3 N·m) takes the simulated shear to 27-33 N outside the "
+    "window, exactly as in the unperturbed run with the same noise. The quick design meets it on "
+    "seeds 0-4. About 5 min of CPU per program, so not run in CI"
 )
 
 
@@ -1038,7 +1039,7 @@ def test_perturbations_over_seeds_0_to_9_meet_the_issue_criterion(
 ) -> None:
     """Issue 18, item 4, over seeds 0–9: back to tracking in at least 9 of 10 runs, the
     commanded shear never over the limit, the simulated shear within the limit + 2 N outside
-    the disturbance (about 15 min of CPU per program; the benchmark reports it per run)."""
+    the disturbance (about 5 min of CPU per program; the benchmark reports it per run)."""
     program = request.getfixturevalue(which)
     limit = program.settings.limits.knee_shear_N
     logs = perturbation_sweep(program, range(10), reference=False)
