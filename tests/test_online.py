@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given
+from hypothesis import HealthCheck, example, given
 from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
 
@@ -42,6 +42,7 @@ from rehabplan.online import (
 )
 from rehabplan.online.correction import min_norm_step, relaxed_hold_force
 from rehabplan.online.corrector import STOPPING
+from rehabplan.online.path import CHECK_POINTS, exact_range, within_limits
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
@@ -606,6 +607,7 @@ def test_program_path_equals_the_quintic_cycle(program) -> None:
     dq=st.lists(st.floats(-0.3, 0.3), min_size=2, max_size=2),
     dv=st.lists(st.floats(-1.5, 1.5), min_size=2, max_size=2),
 )
+@example(t0=0.375, dq=[0.0, -0.25], dv=[0.0, -0.078125])  # a start below the range moving out
 def test_blend_is_c2_joins_the_program_and_respects_the_limits(
     program, t0: float, dq: list[float], dv: list[float]
 ) -> None:
@@ -623,17 +625,15 @@ def test_blend_is_c2_joins_the_program_and_respects_the_limits(
         np.testing.assert_allclose(got, want, atol=1e-9)
     for got, want in zip(blend.state(blend.end_s), path.state(blend.end_s)):
         np.testing.assert_allclose(got, want, atol=1e-7)
-    # the limits on a grid far denser than the planner's (range widened to hold the start; the
-    # planner checks the range on its own grid only, so a start on a range limit moving out of
-    # it may dip past it between samples by a sliver: 5.7e-5 rad (0.003°) from 0.11 rad below
-    # the hip's range moving out at 3.4 mrad/s, on one program)
+    # the limits on a grid far denser than the planner's; the range (widened to hold the
+    # start, which may lie outside it) is checked exactly by the planner, so a start on a range
+    # limit moving out of it is never taken further out
     t = np.linspace(t0, blend.end_s, 2001)
     states = np.array([np.concatenate(blend.state(tk)) for tk in t])
     assert np.abs(states[:, 2:4]).max() <= limits.speed_rad_s
     assert np.abs(states[:, 4:6]).max() <= limits.acceleration_rad_s2
-    sliver = 1e-4
-    assert np.all(states[:, :2] >= np.minimum(limits.lower_rad, q0) - sliver) and np.all(
-        states[:, :2] <= np.maximum(limits.upper_rad, q0) + sliver
+    assert np.all(states[:, :2] >= np.minimum(limits.lower_rad, q0) - 1e-12) and np.all(
+        states[:, :2] <= np.maximum(limits.upper_rad, q0) + 1e-12
     )
     # C²: the acceleration changes by at most jerk·dt between grid points (no jumps)
     dt = t[1] - t[0]
@@ -641,6 +641,21 @@ def test_blend_is_c2_joins_the_program_and_respects_the_limits(
         np.abs(np.diff(states[:, 4:6], axis=0)).max()
         < 60.0 * limits.acceleration_rad_s2 / blend.duration_s * dt + 1e-9
     )
+
+
+def test_exact_range_sees_an_extremum_between_the_check_samples() -> None:
+    # q(s) = (s − c)² − (s − c)³ with c between two check samples: its least value, 0 at s = c,
+    # lies between the samples, where the grid alone sees only positive values
+    c = 0.51  # 24.48 check intervals
+    p = np.polynomial.Polynomial([-c, 1.0]) ** 2 - np.polynomial.Polynomial([-c, 1.0]) ** 3
+    coeffs = np.zeros((1, 6))
+    coeffs[0, : len(p.coef)] = p.coef
+    low, high = exact_range(coeffs)
+    grid = coeffs[0] @ np.stack([np.linspace(0, 1, CHECK_POINTS) ** k for k in range(6)])
+    assert grid.min() > 1e-6 and abs(low[0]) < 1e-12
+    assert high[0] == pytest.approx(max(c**2 + c**3, (1 - c) ** 2 - (1 - c) ** 3), abs=1e-12)
+    limits = PathLimits(1e3, 1e3, np.array([0.5 * grid.min()]), np.array([1.0]))
+    assert not within_limits(coeffs, 1.0, limits)
 
 
 def test_stop_comes_to_rest_within_the_limits() -> None:

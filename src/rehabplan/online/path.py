@@ -2,9 +2,10 @@
 blends that rejoin it, and quartic stops.
 
 Every piece is a polynomial per exercised joint in the normalised time ``s = (t − t0)/D`` in
-[0, 1], so position, velocity and acceleration are continuous inside it (C²) and its limits are
-checked on a dense grid of ``s`` (:data:`CHECK_POINTS` points, with :data:`SAMPLING_MARGIN` of
-room for what lies between them).
+[0, 1], so position, velocity and acceleration are continuous inside it (C²).  Its speed and
+acceleration are checked on a dense grid of ``s`` (:data:`CHECK_POINTS` points, with
+:data:`SAMPLING_MARGIN` of room for what lies between them), its range exactly (the extrema at
+the roots of its velocity).
 
 * A **blend** is the quintic from a start state (q0, v0, a0) to the program's state
   (q, q̇, q̈) a time D ahead; at its end it joins the program with equal position, velocity and
@@ -181,7 +182,25 @@ def within_limits(
         q = coeffs @ _POWERS
         if np.any(q < limits.lower_rad[:, None]) or np.any(q > limits.upper_rad[:, None]):
             return False
+        low, high = exact_range(coeffs)
+        if np.any(low < limits.lower_rad) or np.any(high > limits.upper_rad):
+            return False
     return True
+
+
+def exact_range(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least and greatest angle (rad) of each joint's piece (m, 6) over s in [0, 1]: the
+    piece at its ends and at the real roots of its velocity (a quartic) inside, so that a
+    piece that leaves the range between the check grid's samples is seen."""
+    low = np.empty(coeffs.shape[0])
+    high = np.empty(coeffs.shape[0])
+    for j, c in enumerate(coeffs):
+        piece = np.polynomial.Polynomial(c)
+        roots = piece.deriv().roots()
+        inside = roots.real[(np.abs(roots.imag) <= 1e-9) & (roots.real > 0.0) & (roots.real < 1.0)]
+        values = piece(np.concatenate([[0.0, 1.0], inside]))
+        low[j], high[j] = values.min(), values.max()
+    return low, high
 
 
 @dataclass(frozen=True)
