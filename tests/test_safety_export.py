@@ -17,7 +17,7 @@ import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError, ModelError, SafetyError
 from rehabplan.evaluation import Context, evaluate_conventional, evaluate_plans
-from rehabplan.exercise.limits import check_limits
+from rehabplan.exercise.limits import Constraint, check_limits
 from rehabplan.exercise.plan import Plan
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.io.program_folder import LoadedDesign, load_design
@@ -217,6 +217,31 @@ def test_certificate_checks_every_limit_and_passes(certificate, loaded: LoadedDe
     ).min_margin == pytest.approx(loaded.settings.limits.max_speed_deg_s * DEG, abs=1e-9)
 
 
+def test_each_check_is_the_constraint_record_of_its_binding_sample(
+    certificate, loaded: LoadedDesign
+) -> None:
+    physics = certificate.physics
+    assert physics is not None
+    _, samples = _samples(loaded)
+    t = samples.time_s
+    for check in certificate.checks:
+        record = check.constraint
+        assert isinstance(record, Constraint) and record.name == check.name
+        assert record.where == (check.time_s, check.sample) and t[check.sample] == check.time_s
+        expected = record.limit - record.value if record.upper else record.value - record.limit
+        assert check.min_margin == expected and record.scale > 0.0
+        assert record.violation == 0.0  # the certificate passed
+    # the values are the limited quantities themselves, at the sample the record names
+    shear = certificate.check("knee_shear_N")
+    assert shear.value == physics.shear_N.max() and shear.sample == int(physics.shear_N.argmax())
+    dof = loaded.plan.joints[1]
+    i = loaded.model.dof_names.index(dof)
+    low = certificate.check(f"{dof}.angle_low_rad")
+    assert not low.constraint.upper and low.value == samples.q[:, i].min()
+    assert certificate.check(f"{dof}.angle_high_rad").value == samples.q[:, i].max()
+    assert certificate.check(f"{dof}.speed_rad_s").value == np.abs(samples.qd[:, i]).max()
+
+
 def test_margins_agree_with_an_independent_dense_recomputation(
     certificate, loaded: LoadedDesign
 ) -> None:
@@ -277,7 +302,7 @@ def test_a_lower_shear_limit_fails_by_exactly_the_difference(
     certificate, loaded: LoadedDesign
 ) -> None:
     shear = certificate.check("knee_shear_N")
-    peak = shear.limit - shear.min_margin
+    peak = shear.value
     stricter = loaded.settings.model_copy(
         update={"limits": loaded.settings.limits.model_copy(update={"knee_shear_N": peak - 1.0})}
     )

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from rehabplan.errors import ConfigError, SafetyError
+from rehabplan.exercise.limits import Constraint
 from rehabplan.exercise.plan import effective_rom
 from rehabplan.model.leg import LegModel
 from rehabplan.robot.physics import Physics
@@ -142,38 +143,70 @@ class Envelope:
 
 @dataclass(frozen=True)
 class LimitCheck:
-    """One limit checked at every sample.
+    """One limit checked at every sample: the :class:`~rehabplan.exercise.limits.Constraint`
+    of its binding sample and how many samples break it.
 
     Attributes
     ----------
-    name : str
-        What is limited; ends with ``unit``.
-    unit : str
-        SI unit of ``limit`` and ``min_margin`` (``N``, ``rad``, ``rad_s``, …).
-    limit : float
-        The limit's value.
-    min_margin : float
-        Smallest margin over the samples (≥ 0 satisfied); NaN when a sample's value is not
-        finite (a numerical failure).
-    time_s : float
-        Time of the sample where it occurs (s): the smallest margin, or the first non-finite
-        value.
-    sample : int
-        Index of that sample.
+    constraint : Constraint
+        The limit's record at the sample of the smallest margin (or the first non-finite
+        value, whose record has a NaN value): name (ending with its unit), value, limit,
+        violation scale, unit, ``where = (time_s, sample)`` and the bound's side.
     violating_samples : int
         Samples that break the limit (non-finite ones included).
     non_finite_samples : int
         Samples whose value is not finite.
     """
 
-    name: str
-    unit: str
-    limit: float
-    min_margin: float
-    time_s: float
-    sample: int
+    constraint: Constraint
     violating_samples: int
     non_finite_samples: int
+
+    def __post_init__(self) -> None:
+        if self.constraint.where is None:
+            raise ConfigError(f"{self.constraint.name}: a check's constraint needs its sample")
+
+    @property
+    def name(self) -> str:
+        """What is limited; ends with :attr:`unit`."""
+        return self.constraint.name
+
+    @property
+    def unit(self) -> str:
+        """SI unit of the value, the limit and the margin (``N``, ``rad``, ``rad_s``, …)."""
+        return self.constraint.unit
+
+    @property
+    def limit(self) -> float:
+        """The limit's value, in :attr:`unit`."""
+        return self.constraint.limit
+
+    @property
+    def value(self) -> float:
+        """The limited quantity at :attr:`sample`, in :attr:`unit` (NaN: non-finite)."""
+        return self.constraint.value
+
+    @property
+    def min_margin(self) -> float:
+        """Smallest margin over the samples (≥ 0 satisfied), in :attr:`unit`; NaN when a
+        sample's value is not finite (a numerical failure)."""
+        return self.constraint.margin
+
+    @property
+    def time_s(self) -> float:
+        """Time of the binding sample (s)."""
+        return self._where[0]
+
+    @property
+    def sample(self) -> int:
+        """Index of the binding sample."""
+        return self._where[1]
+
+    @property
+    def _where(self) -> tuple[float, int]:
+        where = self.constraint.where
+        assert where is not None  # __post_init__
+        return where
 
     @property
     def passed(self) -> bool:
@@ -207,47 +240,53 @@ def limit_check(
     name: str,
     unit: str,
     limit: float,
-    margins: np.ndarray,
+    values: np.ndarray,
     time_s: np.ndarray,
+    *,
+    scale: float,
+    upper: bool = True,
     index: np.ndarray | None = None,
     ok: np.ndarray | None = None,
 ) -> LimitCheck:
-    """A check from per-sample ``margins`` (≥ 0 satisfied; non-finite fails).
+    """A check from per-sample ``values`` of the limited quantity (non-finite fails).
 
     Parameters
     ----------
     name, unit : str
-        What is limited (ending with ``unit``) and the SI unit of ``limit`` and the margins.
+        What is limited (ending with ``unit``) and the SI unit of ``limit`` and the values.
     limit : float
         The limit's value.
-    margins : numpy.ndarray
-        (k,) margin of each checked sample.
+    values : numpy.ndarray
+        (k,) the limited quantity at each checked sample.
     time_s : numpy.ndarray
         (n,) times of all the program's samples (s).
+    scale : float
+        Normalisation of the limit's excess in a violation sum, in ``unit`` (> 0).
+    upper : bool
+        ``True`` for ``value <= limit`` (margin ``limit - value``), ``False`` for
+        ``value >= limit`` (margin ``value - limit``).
     index : numpy.ndarray, optional
-        (k,) sample of each margin (default: every sample, ``k = n``).
+        (k,) sample of each value (default: every sample, ``k = n``).
     ok : numpy.ndarray, optional
         (k,) bool, a further condition each sample must meet (default: none).
     """
     if index is None:
         index = np.arange(np.size(time_s))
+    limit = float(limit)
+    margins = limit - values if upper else values - limit
     finite = np.isfinite(margins)
     good = finite & (margins >= 0.0)
     if ok is not None:
         good &= ok
     if not finite.all():
         j = int(np.argmax(~finite))
-        margin = math.nan
+        value = math.nan
     else:
         j = int(np.argmin(margins))
-        margin = float(margins[j])
+        value = float(values[j])
+    where = (float(time_s[index[j]]), int(index[j]))
     return LimitCheck(
-        name=name,
-        unit=unit,
-        limit=float(limit),
-        min_margin=margin,
-        time_s=float(time_s[index[j]]),
-        sample=int(index[j]),
+        constraint=Constraint(name, value, limit, float(scale), unit, where, upper),
         violating_samples=int((~good).sum()),
         non_finite_samples=int((~finite).sum()),
     )

@@ -171,8 +171,9 @@ def certify_design(designed: Evaluation, model: LegModel, settings: Settings) ->
         BETWEEN_SAMPLES_CHECK,
         "N",
         EXPORT_CORRECTION_N,
-        EXPORT_CORRECTION_N - between_samples_bound(excess),
+        between_samples_bound(excess),
         t,
+        scale=EXPORT_CORRECTION_N,
     )
     return Certificate(
         checks=(*certificate.checks, between),

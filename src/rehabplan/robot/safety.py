@@ -21,9 +21,11 @@ within ``L`` never exceeds ``c = 1``, so with the default factor 1 a failure mea
 rate above its limit.  The cycle boundary is checked the same way, from the last sample to the
 first one over one nominal step ``1 / rate_hz`` (a robot that repeats the program goes there).
 
-Each check keeps its limit, its minimum margin (≥ 0 satisfied, in the unit its name ends
-with) and where it occurs (time, sample index; a step is located at its later sample, the
-boundary step at the last sample).  A non-finite value anywhere (a numerical
+Each check keeps the :class:`~rehabplan.exercise.limits.Constraint` of its binding sample (the
+record the evaluation and the report use: value, limit, violation scale, unit, and where it
+binds as ``(time_s, sample)``; a step is located at its later sample, the boundary step at the
+last sample), so its minimum margin (≥ 0 satisfied) is derived from the value, and the number
+of samples that break it.  A non-finite value anywhere (a numerical
 failure, or a state the model cannot evaluate) fails its check: it is never a pass.
 :func:`~rehabplan.robot.certificate.require_safe` turns a failed certificate into a :class:`~rehabplan.errors.SafetyError`
 listing every violated limit.
@@ -38,7 +40,8 @@ from __future__ import annotations
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Context
+from rehabplan.evaluation import TORQUE_SCALE_N_M, Context
+from rehabplan.exercise.limits import ANGLE_SCALE_RAD
 from rehabplan.exercise.plan import Plan
 from rehabplan.model.leg import LegModel, MotionGeometry
 from rehabplan.robot.certificate import (
@@ -55,31 +58,26 @@ from rehabplan.robot.resampling import ForceProfile, ProgramSamples, program_sam
 from rehabplan.settings import Settings
 
 
-def _balance_margins(physics: Physics, tolerance_N_m: float) -> np.ndarray:
-    """Tolerance minus the unbalanced torque (N·m); at most minus that torque on frames the
-    static optimisation reports infeasible, so that their margin is never positive."""
-    margins = tolerance_N_m - physics.residual_N_m
-    return np.where(physics.feasible, margins, np.minimum(margins, -physics.residual_N_m))
+def _balance_values(physics: Physics, tolerance_N_m: float) -> np.ndarray:
+    """The torque the muscles leave unbalanced (N·m); on frames the static optimisation
+    reports infeasible, that torque plus the tolerance, so that their margin (about minus the
+    torque) is never positive."""
+    return np.where(physics.feasible, physics.residual_N_m, tolerance_N_m + physics.residual_N_m)
 
 
-def _joint_checks(
-    samples: ProgramSamples, envelope: Envelope, everywhere: np.ndarray
-) -> list[LimitCheck]:
+def _joint_checks(samples: ProgramSamples, envelope: Envelope) -> list[LimitCheck]:
     t, checks = samples.time_s, []
+    speed = envelope.max_speed_rad_s
     for i, dof in enumerate(envelope.dof_names):
         low, high = envelope.rom_rad[i]
+        q = samples.q[:, i]
         checks += [
-            limit_check(f"{dof}.angle_low_rad", "rad", low, samples.q[:, i] - low, t, everywhere),
             limit_check(
-                f"{dof}.angle_high_rad", "rad", high, high - samples.q[:, i], t, everywhere
+                f"{dof}.angle_low_rad", "rad", low, q, t, scale=ANGLE_SCALE_RAD, upper=False
             ),
+            limit_check(f"{dof}.angle_high_rad", "rad", high, q, t, scale=ANGLE_SCALE_RAD),
             limit_check(
-                f"{dof}.speed_rad_s",
-                "rad_s",
-                envelope.max_speed_rad_s,
-                envelope.max_speed_rad_s - np.abs(samples.qd[:, i]),
-                t,
-                everywhere,
+                f"{dof}.speed_rad_s", "rad_s", speed, np.abs(samples.qd[:, i]), t, scale=speed
             ),
         ]
     return checks
@@ -115,7 +113,9 @@ def _continuity_checks(
         ("cycle_boundary", wrap, np.array([1.0 / rate_hz]), np.array([n - 1])),
     ):
         for (name, unit, limit), rate in zip(limits, _step_rates(samples, steps, dt)):
-            checks.append(limit_check(f"{prefix}.{name}", unit, limit, limit - rate, t, where))
+            checks.append(
+                limit_check(f"{prefix}.{name}", unit, limit, rate, t, scale=limit, index=where)
+            )
     return checks
 
 
@@ -123,7 +123,6 @@ def _file_checks(
     samples: ProgramSamples,
     model: LegModel,
     recorded_foot: tuple[np.ndarray, np.ndarray],
-    everywhere: np.ndarray,
 ) -> list[LimitCheck]:
     """The program file's foot track against the model's at the certified joint states."""
     position, velocity = recorded_foot
@@ -135,18 +134,17 @@ def _file_checks(
             "program_file.foot_position_m",
             "m",
             FILE_POSITION_TOLERANCE_M,
-            FILE_POSITION_TOLERANCE_M
-            - np.linalg.norm(position - model.foot_point(samples.q), axis=1),
+            np.linalg.norm(position - model.foot_point(samples.q), axis=1),
             t,
-            everywhere,
+            scale=FILE_POSITION_TOLERANCE_M,
         ),
         limit_check(
             "program_file.foot_velocity_m_s",
             "m_s",
             FILE_VELOCITY_TOLERANCE_M_S,
-            FILE_VELOCITY_TOLERANCE_M_S - np.linalg.norm(velocity - model_velocity, axis=1),
+            np.linalg.norm(velocity - model_velocity, axis=1),
             t,
-            everywhere,
+            scale=FILE_VELOCITY_TOLERANCE_M_S,
         ),
     ]
 
@@ -192,46 +190,38 @@ def certify_samples(
     n = t.size
     if n < 2:
         raise ConfigError(f"samples: need at least 2, got {n}")
-    everywhere = np.arange(n)
     if physics is None:
         physics = program_physics(samples, context, geometry)
     elif physics.shear_N.shape != (n,):
         raise ConfigError(f"physics: expected {n} samples, got {physics.shear_N.shape}")
     force = np.linalg.norm(samples.f_ext, axis=1)
+    shear, max_force = envelope.knee_shear_N, envelope.max_force_N
+    tolerance = envelope.residual_tolerance_N_m
     checks = [
-        limit_check(
-            "knee_shear_N",
-            "N",
-            envelope.knee_shear_N,
-            envelope.knee_shear_N - physics.shear_N,
-            t,
-            everywhere,
-        ),
-        limit_check(
-            "robot_force_N", "N", envelope.max_force_N, envelope.max_force_N - force, t, everywhere
-        ),
+        limit_check("knee_shear_N", "N", shear, physics.shear_N, t, scale=shear),
+        limit_check("robot_force_N", "N", max_force, force, t, scale=max_force),
         limit_check(
             "muscle_residual_torque_N_m",
             "N_m",
-            envelope.residual_tolerance_N_m,
-            _balance_margins(physics, envelope.residual_tolerance_N_m),
+            tolerance,
+            _balance_values(physics, tolerance),
             t,
-            everywhere,
+            scale=TORQUE_SCALE_N_M,
             ok=physics.feasible,
         ),
         limit_check(
             "reserve_torque_N_m",
             "N_m",
             envelope.reserve_max_N_m,
-            envelope.reserve_max_N_m - physics.reserve_N_m,
+            physics.reserve_N_m,
             t,
-            everywhere,
+            scale=TORQUE_SCALE_N_M,
         ),
-        *_joint_checks(samples, envelope, everywhere),
+        *_joint_checks(samples, envelope),
         *_continuity_checks(samples, envelope, rate_hz),
     ]
     if recorded_foot is not None:
-        checks += _file_checks(samples, context.model, recorded_foot, everywhere)
+        checks += _file_checks(samples, context.model, recorded_foot)
     return Certificate(
         checks=tuple(checks),
         rate_hz=float(rate_hz),

@@ -117,11 +117,6 @@ class SampleResult:
     raw_shear_N: float
 
 
-def _peak(name: str, limit: float, margin: float) -> float:
-    """Peak value of a limit from its minimum margin: low bounds are ``value − limit``."""
-    return limit + margin if name.endswith("angle_low_rad") else limit - margin
-
-
 def evaluate_sample(program: Program, spread: Spreads, z: np.ndarray) -> SampleResult:
     """Certify the program on the model of draws ``z``."""
     names = list(program.limits)
@@ -143,12 +138,11 @@ def evaluate_sample(program: Program, spread: Spreads, z: np.ndarray) -> SampleR
     peaks, exceeded = {}, {}
     for name in names:
         c = checks[name]
-        value = _peak(name, c.limit, c.min_margin)
+        value = c.value
         bad = unbalanced and name in MODEL_LIMITS
         peaks[name] = float("inf") if bad or not np.isfinite(value) else float(value)
         exceeded[name] = bad or not c.passed
-    shear = checks[SHEAR]
-    return SampleResult(peaks, exceeded, unbalanced, _peak(SHEAR, shear.limit, shear.min_margin))
+    return SampleResult(peaks, exceeded, unbalanced, checks[SHEAR].value)
 
 
 def _evaluate_rows(program: Program, spread: Spreads, rows: np.ndarray) -> list[SampleResult]:
