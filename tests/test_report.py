@@ -312,12 +312,18 @@ def test_report_content(design_folder: Path, program: Program) -> None:
         row = re.search(rf"<tr><td>{split_unit(key)[0]}</td>(.*?)</tr>", text).group(1)
         cells = re.findall(r"<td[^>]*>([^<]*)</td>", row)
         assert cells[:2] == [f"{table['designed'][key]:.4g}", f"{table['conventional'][key]:.4g}"]
-    # each constraint's record in degrees at the edge: the hip's upper angle (exact between
-    # samples: no time) and the reserve torque (at its worst sample's time)
-    (hip,) = (c for c in program.designed.constraints if c.name == "hip_flexion.angle_high_rad")
+    # each constraint's record in degrees at the edge: the hip's upper angle (at the exact
+    # time of its peak), the period (whole cycle: no time) and the reserve torque (at its worst
+    # sample's time)
+    records = {c.name: c for c in program.designed.constraints}
+    hip = records["hip_flexion.angle_high_rad"]
+    assert hip.where is not None and 0.0 <= hip.where[0] < float(program.designed.cycle.period)
     values = (hip.value / DEG, hip.limit / DEG, hip.margin / DEG)
     cells = "".join(f'<td class="num">{v:.4g}</td>' for v in values)
-    assert f'<tr><td>hip_flexion.angle_high</td>{cells}<td>deg</td><td class="num">–</td>' in text
+    at = f'<td class="num">{hip.where[0]:.4g}</td>'
+    assert f"<tr><td>hip_flexion.angle_high</td>{cells}<td>deg</td>{at}" in text
+    row = re.search(r"<tr><td>period_high</td>(.*?)</tr>", text).group(1)
+    assert re.findall(r"<td[^>]*>([^<]*)</td>", row)[4] == "–"
     (reserve,) = (c for c in program.designed.constraints if c.name == "reserve_torque_N_m")
     assert reserve.where is not None
     row = re.search(r"<tr><td>reserve_torque</td>(.*?)</tr>", text).group(1)

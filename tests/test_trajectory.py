@@ -333,6 +333,32 @@ def test_exact_extrema_bracket_the_dense_grid(plan: Plan) -> None:
     assert np.all(exact.speed_max_rad_s - grid.speed_max_rad_s <= speed_error + rounding)
 
 
+@settings(max_examples=60, deadline=None)
+@given(plans())
+def test_the_extrema_times_are_where_the_path_reaches_them(plan: Plan) -> None:
+    """At each reported time the path itself takes the reported extremum (exact and grid)."""
+    cycle = plan.build()
+    scale = _coefficient_scale(cycle)
+    rounding = 1e-12 * scale / cycle.durations.min(axis=-1)
+    for extrema, angle_tol, speed_tol in (
+        (exact_extrema(cycle), 1e-12 * scale, rounding),
+        (sampled_extrema(cycle, 512), 0.0, 0.0),
+    ):
+        for value, time, order, tol in (
+            (extrema.angle_min_rad, extrema.angle_min_time_s, 0, angle_tol),
+            (extrema.angle_max_rad, extrema.angle_max_time_s, 0, angle_tol),
+            (extrema.speed_max_rad_s, extrema.speed_max_time_s, 1, speed_tol),
+        ):
+            assert np.all((time >= 0.0) & (time < plan.period[:, None]))
+            at = cycle.sample(time, order=order)[order]  # (P, m times, m joints)
+            reached = (
+                np.abs(np.diagonal(at, axis1=-2, axis2=-1))
+                if order
+                else np.diagonal(at, axis1=-2, axis2=-1)
+            )
+            assert np.all(np.abs(reached - value) <= tol + 1e-12)
+
+
 def test_exact_extrema_of_known_profiles() -> None:
     # minimum-jerk halves: peak speed 15/8 * delta / (T/2) at the middle of each half
     cycle = quintic_cycle([0.1, 0.5], [1.1, 0.5], [2.0, 2.0], 0.0, 0.0, 4.0)
@@ -340,6 +366,10 @@ def test_exact_extrema_of_known_profiles() -> None:
     np.testing.assert_allclose(extrema.speed_max_rad_s, [15 / 8 * 1.0 / 2.0, 0.0], atol=1e-14)
     np.testing.assert_allclose(extrema.angle_max_rad, [1.1, 0.5], atol=1e-14)
     np.testing.assert_allclose(extrema.angle_min_rad, [0.1, 0.5], atol=1e-14)
+    # the first joint peaks at the turn t1 = 2 s and starts (and ends) at its minimum
+    assert extrema.angle_max_time_s[0] == pytest.approx(2.0, abs=1e-12)
+    assert extrema.angle_min_time_s[0] == pytest.approx(0.0, abs=1e-12)
+    assert min(abs(extrema.speed_max_time_s[0] - t) for t in (1.0, 3.0)) < 1e-9
 
 
 def test_exact_extrema_find_an_overshoot_between_knots() -> None:
@@ -478,12 +508,19 @@ def test_constraint_records_carry_the_exact_margins() -> None:
         assert [c.name for c in records] == list(report.names)
         assert [c.margin for c in records] == report.margins[plan].tolist()
         assert [c.scale for c in records] == list(report.scales)
-        assert all(c.where is None and c.name.endswith(c.unit) for c in records)
+        assert all(c.name.endswith(c.unit) for c in records)
+        # angles and speeds bind at an exact time of the cycle (no sample); timings on the whole
+        for c in records:
+            if c.unit == "s":
+                assert c.where is None
+            else:
+                assert c.where is not None and c.where[1] is None and 0.0 <= c.where[0] < 4.0
     named = {c.name: c for c in report.constraints(1)}
     high = named["hip_flexion.angle_high_rad"]
     assert high.upper and high.limit == pytest.approx(np.pi / 2)
     assert high.value == pytest.approx(1.8, abs=1e-12)  # the peak of a rest-to-rest quintic
     assert high.violation == pytest.approx((1.8 - np.pi / 2) / ANGLE_SCALE_RAD, abs=1e-12)
+    assert high.where is not None and high.where[0] == pytest.approx(2.0, abs=1e-12)  # at t1
     low = named["hip_flexion.t1_low_s"]
     assert not low.upper and (low.value, low.limit, low.margin) == (2.0, 0.0, 2.0)
     assert (

@@ -50,9 +50,10 @@ class Constraint:
     unit : str
         SI unit of ``value``, ``limit`` and ``scale`` as the name ends (``rad``, ``rad_s``,
         ``s``, ``N``, ``N_m``).
-    where : tuple[float, int] or None
-        ``(time_s, sample)`` of the binding sample on the evaluation's time grid, or ``None``
-        when the value is exact between samples (the path limits) or a whole-cycle bound.
+    where : tuple[float, int or None] or None
+        ``(time_s, sample)`` where the constraint binds, the time in the cycle (s): ``sample``
+        is its index on the evaluation's time grid, or ``None`` when the time is exact between
+        samples (the path limits' extrema); ``None`` for a whole-cycle bound (t1, the period).
     upper : bool
         ``True`` for ``value <= limit``, ``False`` for ``value >= limit``.
     """
@@ -62,7 +63,7 @@ class Constraint:
     limit: float
     scale: float
     unit: str
-    where: tuple[float, int] | None = None
+    where: tuple[float, int | None] | None = None
     upper: bool = True
 
     @property
@@ -82,7 +83,7 @@ class Constraint:
 
 @dataclass(frozen=True, eq=False)
 class CycleExtrema:
-    """Range of each joint's angle and peak speed over one cycle.
+    """Range of each joint's angle and peak speed over one cycle, and when they occur.
 
     Attributes
     ----------
@@ -90,11 +91,17 @@ class CycleExtrema:
         Smallest and largest joint angle, rad.
     speed_max_rad_s : ndarray, shape (*batch, m)
         Largest ``|d theta / dt|``, rad/s.
+    angle_min_time_s, angle_max_time_s, speed_max_time_s : ndarray, shape (*batch, m)
+        Time in the cycle, ``[0, T)`` s, of each extremum (the first one found when several
+        points share it).
     """
 
     angle_min_rad: FloatArray
     angle_max_rad: FloatArray
     speed_max_rad_s: FloatArray
+    angle_min_time_s: FloatArray
+    angle_max_time_s: FloatArray
+    speed_max_time_s: FloatArray
 
 
 def exact_extrema(cycle: QuinticCycle) -> CycleExtrema:
@@ -122,11 +129,32 @@ def exact_extrema(cycle: QuinticCycle) -> CycleExtrema:
     speed_s = _with_ends(_root_candidates(from_start[..., 2:] * FALLING_FACTORIALS[2, 2:]))
     angle = expansion_derivative(coeffs, angle_s, durations, 0)
     speed = np.abs(expansion_derivative(coeffs, speed_s, durations, 1))
+    angle_time = _candidate_times(cycle, angle_s)
     return CycleExtrema(
         angle_min_rad=angle.min(axis=(-2, -1)),
         angle_max_rad=angle.max(axis=(-2, -1)),
         speed_max_rad_s=speed.max(axis=(-2, -1)),
+        angle_min_time_s=_time_of(angle, angle_time, largest=False),
+        angle_max_time_s=_time_of(angle, angle_time, largest=True),
+        speed_max_time_s=_time_of(speed, _candidate_times(cycle, speed_s), largest=True),
     )
+
+
+def _candidate_times(cycle: QuinticCycle, s: FloatArray) -> FloatArray:
+    """Cycle time (s, in ``[0, T)``) of candidate points ``s`` (*batch, m, 2, c) of the two
+    sections, which start at 0 and at t1."""
+    start = np.stack([np.zeros_like(cycle.t1), cycle.t1], axis=-1)[..., None]
+    t = start + s * cycle.durations[..., None]
+    period = cycle.period[..., None, None, None]
+    return np.where(t >= period, t - period, t)
+
+
+def _time_of(values: FloatArray, times: FloatArray, largest: bool) -> FloatArray:
+    """``times`` at the smallest (or largest) of ``values``, both (*batch, m, 2, c), over
+    each joint's sections and candidates: shape (*batch, m)."""
+    flat = values.reshape(values.shape[:-2] + (-1,))
+    j = flat.argmax(axis=-1) if largest else flat.argmin(axis=-1)
+    return np.take_along_axis(times.reshape(flat.shape), j[..., None], axis=-1)[..., 0]
 
 
 def sampled_extrema(cycle: QuinticCycle, samples_per_cycle: int = 4096) -> CycleExtrema:
@@ -144,11 +172,22 @@ def sampled_extrema(cycle: QuinticCycle, samples_per_cycle: int = 4096) -> Cycle
         Grid extrema; they under-estimate the exact range and peak speed by at most
         ``h^2/8`` times the largest second derivative of the quantity (``h`` the grid step).
     """
-    q, qd = cycle.sample(uniform_grid(cycle.period, samples_per_cycle), order=1)
+    t = uniform_grid(cycle.period, samples_per_cycle)
+    q, qd = cycle.sample(t, order=1)
+    speed = np.abs(qd)
+
+    def time_of(j: NDArray[np.intp]) -> FloatArray:
+        return np.take_along_axis(np.broadcast_to(t[..., None], q.shape), j[..., None, :], -2)[
+            ..., 0, :
+        ]
+
     return CycleExtrema(
         angle_min_rad=q.min(axis=-2),
         angle_max_rad=q.max(axis=-2),
-        speed_max_rad_s=np.abs(qd).max(axis=-2),
+        speed_max_rad_s=speed.max(axis=-2),
+        angle_min_time_s=time_of(q.argmin(axis=-2)),
+        angle_max_time_s=time_of(q.argmax(axis=-2)),
+        speed_max_time_s=time_of(speed.argmax(axis=-2)),
     )
 
 
@@ -308,6 +347,9 @@ class LimitReport:
         Per constraint, ``True`` for ``value <= limit`` and ``False`` for ``value >= limit``.
     units : tuple of str
         Per constraint, the unit its name ends with (``rad``, ``rad_s``, ``s``).
+    times : ndarray, shape (*batch, n_constraints)
+        Time in the cycle (s, ``[0, T)``) where each angle and speed limit binds (the exact
+        extremum's); NaN for the timing constraints, which bind on the whole cycle.
     """
 
     names: tuple[str, ...]
@@ -317,6 +359,7 @@ class LimitReport:
     limits: FloatArray
     upper: tuple[bool, ...]
     units: tuple[str, ...]
+    times: FloatArray
 
     def constraints(self, plan: int | tuple[int, ...] = ()) -> tuple[Constraint, ...]:
         """Every limit of one plan as a :class:`Constraint`, in constraint order.
@@ -327,15 +370,23 @@ class LimitReport:
             Index of the plan in the batch (default ``()``, the single plan of an unbatched
             cycle).
         """
-        values, limits = self.values[plan], self.limits[plan]
+        values, limits, times = self.values[plan], self.limits[plan], self.times[plan]
         if values.shape != (len(self.names),):
             raise ConfigError(
                 f"plan must index one plan of batch shape {self.values.shape[:-1]}; got {plan!r}"
             )
         return tuple(
-            Constraint(name, float(value), float(limit), scale, unit, None, upper)
-            for name, value, limit, scale, unit, upper in zip(
-                self.names, values, limits, self.scales, self.units, self.upper
+            Constraint(
+                name,
+                float(value),
+                float(limit),
+                scale,
+                unit,
+                None if np.isnan(time) else (float(time), None),
+                upper,
+            )
+            for name, value, limit, scale, unit, upper, time in zip(
+                self.names, values, limits, self.scales, self.units, self.upper, times
             )
         )
 
@@ -400,6 +451,17 @@ def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> L
     per_joint_limits = np.stack(
         np.broadcast_arrays(low, high, speed, np.zeros_like(cycle.t1), period), axis=-1
     )
+    never = np.full_like(cycle.t1, np.nan)
+    per_joint_times = np.stack(
+        [
+            extrema.angle_min_time_s,
+            extrema.angle_max_time_s,
+            extrema.speed_max_time_s,
+            never,
+            never,
+        ],
+        axis=-1,
+    )
     joint_upper = (False, True, True, False, True)
     batch = cycle.batch_shape + (-1,)
     values = np.concatenate(
@@ -440,4 +502,7 @@ def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> L
         limits=bounds,
         upper=upper,
         units=units,
+        times=np.concatenate(
+            [per_joint_times.reshape(batch), np.full(cycle.batch_shape + (2,), np.nan)], axis=-1
+        ),
     )

@@ -326,7 +326,8 @@ def _margins_section(program: Program) -> str:
     )
     return (
         "<h2>Constraint margins of the designed exercise</h2><p>Margin ≥ 0 means satisfied at "
-        "every sample; the path limits are exact between samples (no time): "
+        "every sample; the angle and speed limits are exact between samples (at the time of the "
+        "extremum), the timing limits bind on the whole cycle (no time): "
         f"{status}.</p>{head}"
     )
 

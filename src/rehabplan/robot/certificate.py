@@ -163,7 +163,7 @@ class LimitCheck:
     non_finite_samples: int
 
     def __post_init__(self) -> None:
-        if self.constraint.where is None:
+        if self.constraint.where is None or self.constraint.where[1] is None:
             raise ConfigError(f"{self.constraint.name}: a check's constraint needs its sample")
 
     @property
@@ -204,9 +204,10 @@ class LimitCheck:
 
     @property
     def _where(self) -> tuple[float, int]:
-        where = self.constraint.where
-        assert where is not None  # __post_init__
-        return where
+        time_s, sample = self.constraint.where or (math.nan, None)
+        if sample is None:  # refused by __post_init__
+            raise AssertionError(f"{self.name}: no sample")
+        return time_s, sample
 
     @property
     def passed(self) -> bool:
