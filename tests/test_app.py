@@ -132,6 +132,16 @@ def test_the_session_cookie_needs_the_csrf_token_to_change_anything(
     assert client.post(f"/api/patients/{patient['id']}/designs", json=body).status_code == 401
     stale = client.post("/logout", data={"csrf": "not the token"})
     assert stale.status_code == 403 and client.get("/patients").status_code == 200
+    assert "Form expired" in stale.text
+    # a design form with a stale token changes nothing; unknown records are named pages
+    form = {"csrf": "not the token", "seed": "1"}
+    posted = client.post(f"/patients/{patient['id']}/designs", data=form)
+    assert posted.status_code == 403 and "Form expired" in posted.text
+    for url, name in (("/patients/999", "patient 999"), ("/designs/999", "design 999")):
+        missing = client.get(url)
+        assert missing.status_code == 404 and f"There is no {name}." in missing.text
+    missing = client.post("/designs/999/rerun", data={"csrf": "not the token"})
+    assert missing.status_code == 404
     session_csrf = re.search(r'name="csrf" value="([^"]+)"', client.get("/patients").text).group(1)
     assert client.post("/logout", data={"csrf": session_csrf}).status_code == 303
     assert client.get("/patients").status_code == 303

@@ -243,16 +243,54 @@ def test_the_summary_says_passed_refused_or_not_exported() -> None:
 
 
 # ---- a refused robot program ---------------------------------------------------------------------
+PATIENT = {"height_m": 1.75, "mass_kg": 70.0, "sex": "male", "side": "right"}
+"""The patient of the design jobs below."""
+
+
+@pytest.fixture
+def finish(tmp_path: Path):
+    """Record a worker's outcome as the job runner does: design 1 (seed 2, GA, running) of
+    patient P1 in a fresh database is finished with it; returns the runner and its sessions."""
+    import json
+
+    from rehabplan.app.db import Design, Patient
+    from rehabplan.app.jobs import JobRunner
+
+    def record(outcome, settings: dict):
+        sessions = open_database(tmp_path)
+        with sessions() as session:
+            row = Patient(code="P1", **PATIENT, created_by="carl")
+            session.add(row)
+            session.flush()
+            session.add(
+                Design(
+                    id=1,
+                    patient_id=row.id,
+                    status="running",
+                    seed=2,
+                    optimizer="ga",
+                    settings_json=json.dumps(settings),
+                    created_by="carl",
+                    attempts=1,
+                )
+            )
+            session.commit()
+        runner = JobRunner(sessions, tmp_path, lambda: None)
+        runner._finish(outcome)
+        return runner, sessions
+
+    return record
+
+
 def test_a_refused_robot_program_leaves_the_design_done_and_says_which_limit(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    finish, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import json
 
     from app_server import QUICK
 
     import rehabplan.robot.program
-    from rehabplan.app.db import Design, Patient
-    from rehabplan.app.jobs import JobRunner
+    from rehabplan.app.db import Design
     from rehabplan.app.records import design_dict, design_view
     from rehabplan.app.worker import JobSpec, run_design_job
     from rehabplan.errors import SafetyError
@@ -265,33 +303,13 @@ def test_a_refused_robot_program_leaves_the_design_done_and_says_which_limit(
         raise SafetyError(refusal)
 
     monkeypatch.setattr(rehabplan.robot.program, "export_robot", refuse)
-    patient = {"height_m": 1.75, "mass_kg": 70.0, "sex": "male", "side": "right"}
-    outcome = run_design_job(JobSpec(1, patient, QUICK, 2, "ga"))
+    outcome = run_design_job(JobSpec(1, PATIENT, QUICK, 2, "ga"))
     assert outcome.status == "done", outcome.error  # seed 2's quick design is feasible
     assert (outcome.robot_status, outcome.robot_error) == ("refused", refusal)
     assert "robot_program.csv" not in outcome.files and "program.json" in outcome.files
     assert b"not exported yet" in outcome.files["report.html"]
 
-    sessions = open_database(tmp_path)
-    with sessions() as session:
-        row = Patient(code="P1", **patient, created_by="carl")
-        session.add(row)
-        session.flush()
-        session.add(
-            Design(
-                id=1,
-                patient_id=row.id,
-                status="running",
-                seed=2,
-                optimizer="ga",
-                settings_json=json.dumps(QUICK),
-                created_by="carl",
-                attempts=1,
-            )
-        )
-        session.commit()
-    runner = JobRunner(sessions, tmp_path, lambda: None)
-    runner._finish(outcome)
+    runner, sessions = finish(outcome, QUICK)
     with sessions() as session:
         design = session.get(Design, 1)
         shown = design_dict(design)
@@ -325,7 +343,7 @@ def test_uncertainty_summary_line_judges_the_upper_bound() -> None:
 
 @pytest.mark.slow
 def test_a_robust_design_job_writes_and_shows_its_probabilistic_certificate(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    finish, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A job whose settings ask for a robust design certifies it on sampled patients; the
     report and the design page's summary show the certificate."""
@@ -334,15 +352,13 @@ def test_a_robust_design_job_writes_and_shows_its_probabilistic_certificate(
     from app_server import QUICK
 
     import rehabplan.app.worker as worker
-    from rehabplan.app.db import Design, Patient
-    from rehabplan.app.jobs import JobRunner
+    from rehabplan.app.db import Design
     from rehabplan.app.records import design_view
     from rehabplan.uncertainty.sampling import GROUPS
 
     monkeypatch.setattr(worker, "ROBUST_CERTIFICATE_SAMPLES", 10)
     settings = {**QUICK, "robust": {"scenarios": 2}, "uncertainty": dict.fromkeys(GROUPS, 0.0)}
-    patient = {"height_m": 1.75, "mass_kg": 70.0, "sex": "male", "side": "right"}
-    outcome = worker.run_design_job(worker.JobSpec(1, patient, settings, 2, "ga"))
+    outcome = worker.run_design_job(worker.JobSpec(1, PATIENT, settings, 2, "ga"))
     assert outcome.status == "done", outcome.error
     record = json.loads(outcome.files["certificate_uncertainty.json"])
     assert record["samples"] == 10 and record["seed"] == 2
@@ -350,26 +366,7 @@ def test_a_robust_design_job_writes_and_shows_its_probabilistic_certificate(
     assert b"Model uncertainty" in outcome.files["report.html"]
     assert b"Robust design: the knee-shear limit was held on 2 of 2" in outcome.files["report.html"]
 
-    sessions = open_database(tmp_path)
-    with sessions() as session:
-        row = Patient(code="P1", **patient, created_by="carl")
-        session.add(row)
-        session.flush()
-        session.add(
-            Design(
-                id=1,
-                patient_id=row.id,
-                status="running",
-                seed=2,
-                optimizer="ga",
-                settings_json=json.dumps(settings),
-                created_by="carl",
-                attempts=1,
-            )
-        )
-        session.commit()
-    runner = JobRunner(sessions, tmp_path, lambda: None)
-    runner._finish(outcome)
+    runner, sessions = finish(outcome, settings)
     with sessions() as session:
         view = design_view(runner.root, session.get(Design, 1))
     assert view.damage == []

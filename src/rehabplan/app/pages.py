@@ -13,7 +13,7 @@ import json
 import secrets
 import tomllib
 from importlib.resources import files
-from typing import Any
+from typing import Any, TypeVar
 
 from fastapi import APIRouter, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
@@ -28,6 +28,7 @@ from rehabplan.app.db import AuditEntry, Design, Patient, audit
 from rehabplan.app.security import SESSION_TTL, authenticate, issue, revoke, same
 from rehabplan.app.validation import check_design, check_patient
 
+Row = TypeVar("Row", Patient, Design)
 router = APIRouter(include_in_schema=False)
 templates = Jinja2Templates(directory=str(files("rehabplan.app").joinpath("templates")))
 LOGIN_CSRF_COOKIE = "rehabplan_login_csrf"
@@ -92,30 +93,58 @@ async def login(request: Request, session: DB) -> Response:
     return response
 
 
-async def _form(request: Request, caller: Caller) -> dict[str, str] | None:
-    """The posted form if its CSRF token is the session's, else ``None``."""
+class PageRefused(Exception):
+    """A page request refused with the page that says why (the app's handler returns it)."""
+
+    def __init__(self, response: HTMLResponse) -> None:
+        super().__init__(response.status_code)
+        self.response = response
+
+
+async def _form(request: Request, caller: Caller) -> dict[str, str]:
+    """The posted form, its CSRF token checked against the session's.
+
+    Raises
+    ------
+    PageRefused
+        With the 403 "form expired" page if the token is not the session's.
+    """
     form = await request.form()
     if not same(str(form.get("csrf", "")), caller.csrf):
-        return None
+        raise PageRefused(
+            _render(
+                request,
+                "message.html",
+                403,
+                caller=caller,
+                title="Form expired",
+                message="The form was not sent by this session (it expired or came from elsewhere). Go back, reload and try again.",
+            )
+        )
     return {k: str(v) for k, v in form.items() if k != "csrf"}
 
 
-def _csrf_failed(request: Request, caller: Caller) -> HTMLResponse:
-    return _render(
-        request,
-        "message.html",
-        403,
-        caller=caller,
-        title="Form expired",
-        message="The form was not sent by this session (it expired or came from elsewhere). Go back, reload and try again.",
-    )
+def _found(request: Request, caller: Caller, session: Session, row: type[Row], key: int) -> Row:
+    """The ``row`` (a patient or a design) with id ``key``.
+
+    Raises
+    ------
+    PageRefused
+        With the 404 page naming it if there is none.
+    """
+    found = session.get(row, key)
+    if found is None:
+        what = f"There is no {row.__name__.lower()} {key}."
+        raise PageRefused(
+            _render(request, "message.html", 404, caller=caller, title="Not found", message=what)
+        )
+    return found
 
 
 @router.post("/logout")
 async def logout(request: Request, caller: PageCaller, session: DB) -> Response:
     """End the session."""
-    if await _form(request, caller) is None:
-        return _csrf_failed(request, caller)
+    await _form(request, caller)
     revoke(session, request.cookies.get(SESSION_COOKIE))
     audit(session, caller.name, "logged out", f"user {caller.name}")
     session.commit()
@@ -165,8 +194,6 @@ def patients(
 async def create_patient(request: Request, caller: PageCaller, session: DB) -> Response:
     """Store a patient, or show the form again with each field's error."""
     form = await _form(request, caller)
-    if form is None:
-        return _csrf_failed(request, caller)
     fields, errors = check_patient(form)
     if not errors:
         try:
@@ -216,10 +243,6 @@ def _patient_page(
     )
 
 
-def _not_found(request: Request, caller: Caller, what: str) -> HTMLResponse:
-    return _render(request, "message.html", 404, caller=caller, title="Not found", message=what)
-
-
 @router.get("/patients/{patient_id}")
 def patient_page(
     request: Request,
@@ -228,9 +251,7 @@ def patient_page(
     session: DB,
 ) -> HTMLResponse:
     """A patient, their designs and the design form."""
-    patient = session.get(Patient, patient_id)
-    if patient is None:
-        return _not_found(request, caller, f"There is no patient {patient_id}.")
+    patient = _found(request, caller, session, Patient, patient_id)
     return _patient_page(request, caller, session, patient)
 
 
@@ -242,12 +263,8 @@ async def create_design(
     session: DB,
 ) -> Response:
     """Queue a design, or show the form again with each field's error."""
-    patient = session.get(Patient, patient_id)
-    if patient is None:
-        return _not_found(request, caller, f"There is no patient {patient_id}.")
+    patient = _found(request, caller, session, Patient, patient_id)
     form = await _form(request, caller)
-    if form is None:
-        return _csrf_failed(request, caller)
     settings, errors = _settings_from_form(form)
     if not errors:
         checked, errors = check_design(
@@ -268,9 +285,7 @@ def design_page(
     session: DB,
 ) -> HTMLResponse:
     """A design: progress while it runs, its summary, figures, animation and downloads."""
-    design = session.get(Design, design_id)
-    if design is None:
-        return _not_found(request, caller, f"There is no design {design_id}.")
+    design = _found(request, caller, session, Design, design_id)
     patient = session.get(Patient, design.patient_id)
     view = (
         records.design_view(request.app.state.runner.root, design)
@@ -298,11 +313,8 @@ async def rerun(
     session: DB,
 ) -> Response:
     """Queue the design again."""
-    design = session.get(Design, design_id)
-    if design is None:
-        return _not_found(request, caller, f"There is no design {design_id}.")
-    if await _form(request, caller) is None:
-        return _csrf_failed(request, caller)
+    design = _found(request, caller, session, Design, design_id)
+    await _form(request, caller)
     try:
         records.rerun_design(session, design, caller.name)
     except records.Conflict:

@@ -127,6 +127,10 @@ def create_app(config: AppConfig) -> FastAPI:
     async def to_login(request: Request, exc: LoginRequired) -> Response:
         return RedirectResponse(f"/login?next={exc.next_url}", status_code=303)
 
+    @app.exception_handler(pages.PageRefused)
+    async def refused(request: Request, exc: pages.PageRefused) -> Response:
+        return exc.response
+
     @app.exception_handler(Forbidden)
     async def forbidden(request: Request, exc: Forbidden) -> Response:
         return HTMLResponse("<h1>Forbidden</h1><p>Admins only.</p>", status_code=403)
