@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import rehabplan as rp
-from rehabplan.errors import ConfigError
+from rehabplan.errors import ConfigError, check_range
 from rehabplan.model.schema import DOF_NAMES, N_DOF
 from rehabplan.search.ga import GeneticAlgorithm
 from rehabplan.settings import GA_RANGES, GASettings, settings_from_dict
@@ -107,3 +107,45 @@ def test_the_dof_count_is_named_not_written_as_a_literal_7() -> None:
                 name = path.relative_to(SRC).as_posix()
                 sevens[name] = sevens.get(name, 0) + 1
     assert sevens == OTHER_SEVENS
+
+
+@pytest.mark.parametrize(
+    ("value", "kwargs", "accepted"),
+    [
+        (200, {}, 200),
+        ("1000", {}, 1000.0),
+        (400, {"integer": True}, 400),
+        ("400", {"integer": True}, 400),
+        (100.5, {"low_open": True}, 100.5),
+    ],
+)
+def test_a_range_check_returns_the_number(value: object, kwargs: dict, accepted: float) -> None:
+    assert check_range("--rate-hz", value, 100, 1000, **kwargs) == accepted
+
+
+@pytest.mark.parametrize(
+    ("value", "kwargs", "message"),
+    [
+        ("fast", {}, r"--x: expected a number in \[1, 10\], got 'fast'"),
+        (float("nan"), {}, r"--x: expected a number in \[1, 10\], got nan"),
+        (True, {}, r"got True"),
+        (11, {}, r"\[1, 10\], got 11"),
+        (1, {"low_open": True}, r"expected a number in \(1, 10\], got 1"),
+        (2.5, {"integer": True}, r"expected an integer in \[1, 10\], got 2.5"),
+        ("2.5", {"integer": True}, r"expected an integer"),
+    ],
+)
+def test_a_range_check_names_the_field_and_the_range(
+    value: object, kwargs: dict, message: str
+) -> None:
+    with pytest.raises(ConfigError, match=message):
+        check_range("--x", value, 1, 10, **kwargs)
+
+
+def test_the_certificates_continuity_limits_are_range_checked() -> None:
+    from rehabplan.robot.certificate import ContinuityLimits
+
+    with pytest.raises(ConfigError, match=r"continuity.factor: expected a number in \[1, 10\]"):
+        ContinuityLimits(factor=0.5)
+    with pytest.raises(ConfigError, match=r"max_force_rate_N_s: expected a number in \(0, inf\)"):
+        ContinuityLimits(max_force_rate_N_s=0.0)

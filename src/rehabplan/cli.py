@@ -17,7 +17,7 @@ from rich.console import Console
 
 from rehabplan import __version__
 from rehabplan.config import Patient
-from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError, SafetyError
+from rehabplan.errors import ConfigError, InfeasibleError, RehabPlanError, SafetyError, check_range
 
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_INFEASIBLE, EXIT_UNSAFE = 0, 1, 2, 3, 4
 DEMO_SEED = 2
@@ -142,16 +142,7 @@ def parse_rate_hz(text: str) -> float:
     """The ``--rate-hz`` value (Hz), within the robot export's accepted range."""
     from rehabplan.robot.program import RATE_RANGE_HZ
 
-    low, high = RATE_RANGE_HZ
-    try:
-        rate = float(text)
-    except ValueError:
-        rate = float("nan")
-    if not low <= rate <= high:
-        raise ConfigError(
-            f"--rate-hz: expected a number of hertz in [{low:g}, {high:g}], got {text!r}"
-        )
-    return rate
+    return check_range("--rate-hz", text, *RATE_RANGE_HZ)
 
 
 def parse_base_pose(text: str):
@@ -246,12 +237,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"--scenario: unknown scenario {args.scenario!r}; expected one of {list(SCENARIOS)}"
         )
     duration = 3.0 if args.duration is None else args.duration
-    if not 0.0 < duration <= SIMULATE_MAX_S:
-        raise ConfigError(
-            f"--duration: expected seconds in (0, {SIMULATE_MAX_S:g}], got {duration:g}"
-        )
-    if args.start is not None and not 0.0 <= args.start <= 3600.0:
-        raise ConfigError(f"--start: expected seconds in [0, 3600], got {args.start:g}")
+    check_range("--duration", duration, 0.0, SIMULATE_MAX_S, low_open=True)
+    if args.start is not None:
+        check_range("--start", args.start, 0.0, 3600.0)
     loaded = load_design(args.dir)
     scenario = make_scenario(args.scenario, float(loaded.designed.cycle.period), seed=args.seed)
     start = max(0.0, scenario.onset_s - 0.5) if args.start is None else float(args.start)

@@ -24,7 +24,7 @@ from rehabplan.app.auth import ApiCaller, Forbidden, LoginRequired, PageCaller
 from rehabplan.app.backends import Backend, DaskBackend, LocalBackend
 from rehabplan.app.db import open_database
 from rehabplan.app.jobs import JobRunner
-from rehabplan.errors import ConfigError
+from rehabplan.errors import check_range
 from rehabplan.report.animation import animation_script
 
 DEFAULT_DATA = Path("rehabplan-data")
@@ -55,12 +55,7 @@ class AppConfig:
     scheduler: str | None = None
 
     def __post_init__(self) -> None:
-        if (
-            isinstance(self.workers, bool)
-            or not isinstance(self.workers, int)
-            or not 1 <= self.workers <= 64
-        ):
-            raise ConfigError(f"--workers: expected an integer in [1, 64], got {self.workers!r}")
+        check_range("--workers", self.workers, 1, 64, integer=True)
 
 
 def create_app(config: AppConfig) -> FastAPI:
@@ -142,6 +137,5 @@ def serve(config: AppConfig, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT)
     """Run the app under uvicorn until stopped (Ctrl-C or SIGTERM)."""
     import uvicorn
 
-    if not 1 <= port <= 65535:
-        raise ConfigError(f"--port: expected a port in [1, 65535], got {port}")
+    check_range("--port", port, 1, 65535, integer=True)
     uvicorn.run(create_app(config), host=host, port=port, log_level="info", proxy_headers=True)

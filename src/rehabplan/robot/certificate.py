@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from rehabplan.errors import ConfigError, SafetyError
+from rehabplan.errors import ConfigError, SafetyError, check_range
 from rehabplan.exercise.limits import Constraint
 from rehabplan.exercise.plan import effective_rom
 from rehabplan.model.leg import LegModel
@@ -61,11 +61,8 @@ class ContinuityLimits:
 
     def __post_init__(self) -> None:
         for name in ("max_joint_acceleration_rad_s2", "max_force_rate_N_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                raise ConfigError(f"continuity.{name}: must be a finite number > 0, got {value!r}")
-        if not (isinstance(self.factor, (int, float)) and 1.0 <= self.factor <= 10.0):
-            raise ConfigError(f"continuity.factor: must be in [1, 10], got {self.factor!r}")
+            check_range(f"continuity.{name}", getattr(self, name), 0.0, math.inf, low_open=True)
+        check_range("continuity.factor", self.factor, 1.0, 10.0)
 
 
 @dataclass(frozen=True, eq=False)
