@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from rehabplan.errors import ConfigError
 from rehabplan.exercise.conventional import crook_lying_hip_flexion, straight_leg_raise
+from rehabplan.exercise.extrema import exact_extrema, sampled_extrema
 from rehabplan.exercise.limits import (
     ANGLE_SCALE_RAD,
     TABLE_I_LIMITS,
@@ -19,8 +20,6 @@ from rehabplan.exercise.limits import (
     JointLimit,
     Violation,
     check_limits,
-    exact_extrema,
-    sampled_extrema,
 )
 from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle, uniform_grid
 
