@@ -29,7 +29,8 @@ from rehabplan.report import (
     write_figures_and_report,
 )
 from rehabplan.report.figures import ARROW_LENGTH_M, LEG_GID, SHEAR_LIMIT_GID, VASTI
-from rehabplan.report.html import FIGURES, read_certificate, split_unit
+from rehabplan.report.html import FIGURES, read_certificate
+from rehabplan.report.tables import split_unit
 from rehabplan.search import SearchResult
 from rehabplan.settings import ExerciseSettings, GASettings, LimitSettings, Settings
 from rehabplan.units import DEG

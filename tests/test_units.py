@@ -8,7 +8,7 @@ import pytest
 from test_safety_export import hand_built_program
 
 from rehabplan.io.files import design_tables
-from rehabplan.report.html import NAMED_UNITS, flatten, split_unit
+from rehabplan.report.tables import NAMED_UNITS, flatten, split_unit
 from rehabplan.robot.certificate import Envelope
 from rehabplan.robot.program import COLUMNS, UNITS
 from rehabplan.robot.resampling import ForceProfile
