@@ -31,12 +31,11 @@ from rehabplan.export.ros_cdr import CdrBatch
 from rehabplan.export.ros_messages import definition
 from rehabplan.export.urdf import JOINT_NAMES, build_urdf, quaternion_matrix
 from rehabplan.io.program_folder import LoadedDesign, load_design
+from rehabplan.robot.base_pose import DEFAULT_BASE_POSE, BasePose
 from rehabplan.robot.physics import program_physics
 from rehabplan.robot.program import (
     CSV_FILE,
-    DEFAULT_BASE_POSE,
     JSON_FILE,
-    BasePose,
     export_robot,
     read_robot_program,
 )

@@ -22,13 +22,13 @@ from rehabplan.exercise.plan import Plan
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.io.program_folder import LoadedDesign, load_design
 from rehabplan.program import Program
+from rehabplan.robot.base_pose import BasePose
 from rehabplan.robot.certificate import ContinuityLimits, Envelope, require_safe
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.robot.program import (
     COLUMNS,
     CSV_FILE,
     JSON_FILE,
-    BasePose,
     export_robot,
     read_robot_program,
     recertify,

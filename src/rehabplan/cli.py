@@ -146,8 +146,8 @@ def parse_rate_hz(text: str) -> float:
 
 
 def parse_base_pose(text: str):
-    """The ``--base-pose x,y,z,rz,ry,rx`` value (m, deg) as a :class:`~rehabplan.robot.program.BasePose`."""
-    from rehabplan.robot.program import BasePose
+    """The ``--base-pose x,y,z,rz,ry,rx`` value (m, deg) as a :class:`~rehabplan.robot.base_pose.BasePose`."""
+    from rehabplan.robot.base_pose import BasePose
 
     try:
         values = [float(v) for v in text.split(",")]
@@ -166,7 +166,8 @@ def parse_base_pose(text: str):
 def cmd_export_robot(args: argparse.Namespace) -> int:
     """Certify the design's robot program and write it into the design folder."""
     from rehabplan.io.program_folder import load_design
-    from rehabplan.robot.program import CSV_FILE, DEFAULT_BASE_POSE, export_robot
+    from rehabplan.robot.base_pose import DEFAULT_BASE_POSE
+    from rehabplan.robot.program import CSV_FILE, export_robot
 
     rate = parse_rate_hz(args.rate_hz)
     base = DEFAULT_BASE_POSE if args.base_pose is None else parse_base_pose(args.base_pose)

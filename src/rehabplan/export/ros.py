@@ -64,12 +64,11 @@ from rehabplan.export.urdf import BASE, JOINT_NAMES, LegUrdf, build_urdf
 from rehabplan.io.files import atomic_directory
 from rehabplan.io.program_folder import PROGRAM_FILE, LoadedDesign
 from rehabplan.model.schema import N_DOF
+from rehabplan.robot.base_pose import DEFAULT_BASE_POSE, BasePose
 from rehabplan.robot.certificate import Certificate, require_safe
 from rehabplan.robot.program import (
     CSV_FILE,
-    DEFAULT_BASE_POSE,
     JSON_FILE,
-    BasePose,
     RobotProgram,
     export_robot,
     read_robot_program,

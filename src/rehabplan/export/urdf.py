@@ -34,7 +34,7 @@ import numpy as np
 from rehabplan.config import Sex, Side
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import DOF_NAMES, N_DOF
-from rehabplan.robot.program import BasePose
+from rehabplan.robot.base_pose import BasePose
 
 KNEE_TRANSLATIONS = ("knee_translation_x", "knee_translation_y")
 """The prismatic joints of the moving knee centre (m)."""
