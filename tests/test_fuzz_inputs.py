@@ -18,7 +18,8 @@ from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
 from test_safety_export import make_design_folder
 
-from rehabplan.cli import load_patient_file, main
+from rehabplan.cli import main
+from rehabplan.cli.common import load_patient_file
 from rehabplan.errors import ConfigError
 from rehabplan.io.cohort_patients import read_patients
 from rehabplan.io.program_folder import FILES_SHA256, load_design

@@ -149,3 +149,14 @@ def test_the_certificates_continuity_limits_are_range_checked() -> None:
         ContinuityLimits(factor=0.5)
     with pytest.raises(ConfigError, match=r"max_force_rate_N_s: expected a number in \(0, inf\)"):
         ContinuityLimits(max_force_rate_N_s=0.0)
+
+
+@pytest.mark.parametrize("module", ["rehabplan", "rehabplan.cli"])
+def test_the_command_line_runs_as_a_module(module: str) -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", module, "--version"], capture_output=True, text=True, check=False
+    )
+    assert done.returncode == 0 and done.stdout.strip() == f"rehabplan {rp.__version__}"

@@ -979,7 +979,7 @@ SETTLE_S = 1.5
 
 @pytest.fixture(scope="module")
 def demo_program():
-    from rehabplan.cli import DEMO_SEED
+    from rehabplan.cli.design import DEMO_SEED
     from rehabplan.settings import Settings
 
     return design(PATIENT, Settings(), seed=DEMO_SEED)

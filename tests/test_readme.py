@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import rehabplan as rp
-from rehabplan.cli import build_parser, load_patient_file
+from rehabplan.cli import build_parser
+from rehabplan.cli.common import load_patient_file
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.settings import Settings, load_settings
 

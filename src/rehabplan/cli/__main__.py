@@ -1,0 +1,7 @@
+"""``python -m rehabplan.cli``: the command line."""
+
+import sys
+
+from rehabplan.cli import main
+
+sys.exit(main())
