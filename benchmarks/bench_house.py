@@ -138,8 +138,8 @@ def run(before: str, after: str, rounds: int) -> str:
     lines = [
         "# Layout work of issue 16: benchmarks before and after",
         "",
-        f"Before: `{trees['before'][0][:10]}` (the commit before the first layout commit, "
-        f"`f77e7bf`); after: `{trees['after'][0][:10]}` (`{after}`). The cases of "
+        f"Before: `{trees['before'][0][:10]}` (`{before}`; the default is the commit before the "
+        f"first layout commit, `f77e7bf`); after: `{trees['after'][0][:10]}` (`{after}`). The cases of "
         "`bench_evaluate.py` and `bench_model.py`, short (no OpenSim replica, no reference "
         "solver): standard adult, default settings, 100 gentle plans from seed 2026, 1000 random "
         f"frames from seed 7. CPU seconds of the process (`time.process_time`), single thread, "
