@@ -1,8 +1,8 @@
 """Exact range-of-motion, speed and timing checks of quintic cycles (paper Table I).
 
 The angle range and peak speed of each joint come from the roots of the path's next
-derivative (:func:`exact_extrema`), so a limit crossed between samples is still found; each
-limit's margin, name (ending in its unit) and violation scale form a :class:`LimitReport`.
+derivative (:func:`~rehabplan.exercise.extrema.exact_extrema`), so a limit crossed between
+samples is still found, at the time it binds; each limit's margin, name (ending in its unit) and violation scale form a :class:`LimitReport`.
 A :class:`Constraint` is one limit's record (value, limit, scale, unit, where it binds), shared
 by the evaluation, the search and the report.
 
@@ -17,20 +17,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rehabplan.errors import ConfigError
+from rehabplan.exercise.extrema import exact_extrema
 from rehabplan.exercise.quintic import (
-    FALLING_FACTORIALS,
     FloatArray,
     QuinticCycle,
-    expansion_derivative,
     finite_array,
-    uniform_grid,
 )
 from rehabplan.settings import LimitSettings
 from rehabplan.units import DEG
-
-# Polynomial coefficients below this fraction of the largest are dropped before root finding;
-# on s in [0, 1] that changes the polynomial by at most this fraction of its scale.
-_DEGREE_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -50,9 +44,10 @@ class Constraint:
     unit : str
         SI unit of ``value``, ``limit`` and ``scale`` as the name ends (``rad``, ``rad_s``,
         ``s``, ``N``, ``N_m``).
-    where : tuple[float, int] or None
-        ``(time_s, sample)`` of the binding sample on the evaluation's time grid, or ``None``
-        when the value is exact between samples (the path limits) or a whole-cycle bound.
+    where : tuple[float, int or None] or None
+        ``(time_s, sample)`` where the constraint binds, the time in the cycle (s): ``sample``
+        is its index on the evaluation's time grid, or ``None`` when the time is exact between
+        samples (the path limits' extrema); ``None`` for a whole-cycle bound (t1, the period).
     upper : bool
         ``True`` for ``value <= limit``, ``False`` for ``value >= limit``.
     """
@@ -62,7 +57,7 @@ class Constraint:
     limit: float
     scale: float
     unit: str
-    where: tuple[float, int] | None = None
+    where: tuple[float, int | None] | None = None
     upper: bool = True
 
     @property
@@ -74,120 +69,6 @@ class Constraint:
     def violation(self) -> float:
         """Normalised excess ``max(0, -margin) / scale`` (dimensionless)."""
         return max(0.0, -self.margin) / self.scale
-
-
-# ---------------------------------------------------------------------------------------------
-# extrema
-
-
-@dataclass(frozen=True, eq=False)
-class CycleExtrema:
-    """Range of each joint's angle and peak speed over one cycle.
-
-    Attributes
-    ----------
-    angle_min_rad, angle_max_rad : ndarray, shape (*batch, m)
-        Smallest and largest joint angle, rad.
-    speed_max_rad_s : ndarray, shape (*batch, m)
-        Largest ``|d theta / dt|``, rad/s.
-    """
-
-    angle_min_rad: FloatArray
-    angle_max_rad: FloatArray
-    speed_max_rad_s: FloatArray
-
-
-def exact_extrema(cycle: QuinticCycle) -> CycleExtrema:
-    """Exact angle range and peak speed from the roots of the next derivative.
-
-    In each section the angle is a quintic and the velocity a quartic in ``s``; their extrema
-    lie at the section ends or at real roots in [0, 1] of the velocity (quartic) and the
-    acceleration (cubic) respectively. Roots come from batched companion-matrix eigenvalues.
-    The real parts of all roots, clipped to [0, 1], are evaluated on the path itself, so a
-    spurious candidate never inflates the result and the result never exceeds the true
-    extremum (up to rounding).
-
-    Parameters
-    ----------
-    cycle : QuinticCycle
-
-    Returns
-    -------
-    CycleExtrema
-    """
-    durations = cycle.durations[..., None]
-    coeffs = cycle.coeffs[..., None, :, :]
-    from_start = cycle.coeffs[..., 0, :]  # (*batch, m, 2, 6)
-    angle_s = _with_ends(_root_candidates(from_start[..., 1:] * FALLING_FACTORIALS[1, 1:]))
-    speed_s = _with_ends(_root_candidates(from_start[..., 2:] * FALLING_FACTORIALS[2, 2:]))
-    angle = expansion_derivative(coeffs, angle_s, durations, 0)
-    speed = np.abs(expansion_derivative(coeffs, speed_s, durations, 1))
-    return CycleExtrema(
-        angle_min_rad=angle.min(axis=(-2, -1)),
-        angle_max_rad=angle.max(axis=(-2, -1)),
-        speed_max_rad_s=speed.max(axis=(-2, -1)),
-    )
-
-
-def sampled_extrema(cycle: QuinticCycle, samples_per_cycle: int = 4096) -> CycleExtrema:
-    """Angle range and peak speed on a dense uniform grid (cross-check of :func:`exact_extrema`).
-
-    Parameters
-    ----------
-    cycle : QuinticCycle
-    samples_per_cycle : int, optional
-        Grid size over one cycle (default 4096).
-
-    Returns
-    -------
-    CycleExtrema
-        Grid extrema; they under-estimate the exact range and peak speed by at most
-        ``h^2/8`` times the largest second derivative of the quantity (``h`` the grid step).
-    """
-    q, qd = cycle.sample(uniform_grid(cycle.period, samples_per_cycle), order=1)
-    return CycleExtrema(
-        angle_min_rad=q.min(axis=-2),
-        angle_max_rad=q.max(axis=-2),
-        speed_max_rad_s=np.abs(qd).max(axis=-2),
-    )
-
-
-def _with_ends(candidates: FloatArray) -> FloatArray:
-    ends = np.broadcast_to([0.0, 1.0], candidates.shape[:-1] + (2,))
-    return np.concatenate([candidates, ends], axis=-1)
-
-
-def _root_candidates(coeffs: FloatArray) -> FloatArray:
-    """Candidate points in [0, 1]: real parts of all roots of each polynomial, clipped.
-
-    ``coeffs`` (..., n+1) are ascending; the result is (..., n). Leading coefficients below
-    ``_DEGREE_RTOL`` of the polynomial's largest are dropped first (polynomials of lower
-    effective degree pad their candidates with 0, a harmless extra point).
-    """
-    n = coeffs.shape[-1] - 1
-    flat = coeffs.reshape(-1, n + 1)
-    magnitude = np.abs(flat)
-    significant = magnitude > _DEGREE_RTOL * magnitude.max(axis=-1, keepdims=True)
-    degree = np.where(significant.any(axis=-1), n - np.argmax(significant[:, ::-1], axis=-1), 0)
-    candidates = np.zeros((flat.shape[0], n))
-    for d in range(1, n + 1):
-        rows = degree == d
-        if np.any(rows):
-            candidates[rows, :d] = _companion_roots(flat[rows, : d + 1]).real
-    return np.clip(candidates, 0.0, 1.0).reshape(coeffs.shape[:-1] + (n,))
-
-
-def _companion_roots(coeffs: FloatArray) -> NDArray[np.complex128]:
-    """All roots of polynomials (rows, d+1) with nonzero leading coefficient, batched."""
-    d = coeffs.shape[-1] - 1
-    companion = np.zeros((coeffs.shape[0], d, d))
-    companion[:, np.arange(1, d), np.arange(d - 1)] = 1.0
-    companion[:, :, -1] = -coeffs[:, :-1] / coeffs[:, -1:]
-    return np.linalg.eigvals(companion).astype(np.complex128, copy=False)
-
-
-# ---------------------------------------------------------------------------------------------
-# limits
 
 
 @dataclass(frozen=True)
@@ -308,6 +189,9 @@ class LimitReport:
         Per constraint, ``True`` for ``value <= limit`` and ``False`` for ``value >= limit``.
     units : tuple of str
         Per constraint, the unit its name ends with (``rad``, ``rad_s``, ``s``).
+    times : ndarray, shape (*batch, n_constraints)
+        Time in the cycle (s, ``[0, T)``) where each angle and speed limit binds (the exact
+        extremum's); NaN for the timing constraints, which bind on the whole cycle.
     """
 
     names: tuple[str, ...]
@@ -317,6 +201,7 @@ class LimitReport:
     limits: FloatArray
     upper: tuple[bool, ...]
     units: tuple[str, ...]
+    times: FloatArray
 
     def constraints(self, plan: int | tuple[int, ...] = ()) -> tuple[Constraint, ...]:
         """Every limit of one plan as a :class:`Constraint`, in constraint order.
@@ -327,15 +212,23 @@ class LimitReport:
             Index of the plan in the batch (default ``()``, the single plan of an unbatched
             cycle).
         """
-        values, limits = self.values[plan], self.limits[plan]
+        values, limits, times = self.values[plan], self.limits[plan], self.times[plan]
         if values.shape != (len(self.names),):
             raise ConfigError(
                 f"plan must index one plan of batch shape {self.values.shape[:-1]}; got {plan!r}"
             )
         return tuple(
-            Constraint(name, float(value), float(limit), scale, unit, None, upper)
-            for name, value, limit, scale, unit, upper in zip(
-                self.names, values, limits, self.scales, self.units, self.upper
+            Constraint(
+                name,
+                float(value),
+                float(limit),
+                scale,
+                unit,
+                None if np.isnan(time) else (float(time), None),
+                upper,
+            )
+            for name, value, limit, scale, unit, upper, time in zip(
+                self.names, values, limits, self.scales, self.units, self.upper, times
             )
         )
 
@@ -400,6 +293,17 @@ def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> L
     per_joint_limits = np.stack(
         np.broadcast_arrays(low, high, speed, np.zeros_like(cycle.t1), period), axis=-1
     )
+    never = np.full_like(cycle.t1, np.nan)
+    per_joint_times = np.stack(
+        [
+            extrema.angle_min_time_s,
+            extrema.angle_max_time_s,
+            extrema.speed_max_time_s,
+            never,
+            never,
+        ],
+        axis=-1,
+    )
     joint_upper = (False, True, True, False, True)
     batch = cycle.batch_shape + (-1,)
     values = np.concatenate(
@@ -440,4 +344,7 @@ def check_limits(cycle: QuinticCycle, limits: CycleLimits = TABLE_I_LIMITS) -> L
         limits=bounds,
         upper=upper,
         units=units,
+        times=np.concatenate(
+            [per_joint_times.reshape(batch), np.full(cycle.batch_shape + (2,), np.nan)], axis=-1
+        ),
     )

@@ -121,11 +121,6 @@ class SampleResult:
     raw_shear_N: float
 
 
-def _peak(name: str, limit: float, margin: float) -> float:
-    """Peak value of a limit from its minimum margin: low bounds are ``value − limit``."""
-    return limit + margin if name.endswith("angle_low_rad") else limit - margin
-
-
 def evaluate_sample(
     program: Program, spread: Spreads, z: np.ndarray, least_squares: bool = True
 ) -> SampleResult:
@@ -151,12 +146,11 @@ def evaluate_sample(
     peaks, exceeded = {}, {}
     for name in names:
         c = checks[name]
-        value = _peak(name, c.limit, c.min_margin)
+        value = c.value
         bad = unbalanced and name in MODEL_LIMITS
         peaks[name] = float("inf") if bad or not np.isfinite(value) else float(value)
         exceeded[name] = bad or not c.passed
-    shear = checks[SHEAR]
-    raw = _peak(SHEAR, shear.limit, shear.min_margin)
+    raw = checks[SHEAR].value
     return SampleResult(
         peaks, exceeded, unbalanced, raw if least_squares or not unbalanced else float("inf")
     )
