@@ -208,7 +208,7 @@ def test_batch_encoder_writes_the_bytes_of_mcap_ros2s_encoder() -> None:
         writer.finish()
         buf.seek(0)
         reference = [m.data for _, _, m in mcap_reader.make_reader(buf).iter_messages()]
-        assert batch.messages() == reference, datatype
+        assert list(batch.messages()) == reference, datatype
 
 
 # ---- program.mcap -----------------------------------------------------------------------------

@@ -58,6 +58,8 @@ import numpy as np
 from rehabplan import __version__
 from rehabplan.errors import ConfigError, ModelError
 from rehabplan.evaluation import Context
+from rehabplan.export.mcap_file import Channel, Messages, Stream
+from rehabplan.export.mcap_file import write_mcap as write_mcap_file
 from rehabplan.export.ros_cdr import HEADER, CdrBatch
 from rehabplan.export.ros_messages import definition
 from rehabplan.export.urdf import BASE, JOINT_NAMES, LegUrdf, build_urdf
@@ -138,16 +140,14 @@ def string_message(text: str) -> bytes:
     return HEADER + len(data).to_bytes(4, "little") + data
 
 
-def float64_messages(values: np.ndarray) -> list[bytes]:
+def float64_messages(values: np.ndarray) -> Messages:
     """``std_msgs/msg/Float64`` messages of (n,) values."""
     batch = CdrBatch(len(values))
     batch.float64(values)
     return batch.messages()
 
 
-def joint_state_messages(
-    t_ns: np.ndarray, position: np.ndarray, velocity: np.ndarray
-) -> list[bytes]:
+def joint_state_messages(t_ns: np.ndarray, position: np.ndarray, velocity: np.ndarray) -> Messages:
     """``JointState`` messages: :data:`~rehabplan.export.urdf.JOINT_NAMES`, (n, 9) positions and
     velocities, no effort; ``frame_id`` empty (joint states have no frame)."""
     batch = CdrBatch(len(t_ns))
@@ -159,7 +159,7 @@ def joint_state_messages(
     return batch.messages()
 
 
-def pose_messages(t_ns: np.ndarray, frame: str, position: np.ndarray) -> list[bytes]:
+def pose_messages(t_ns: np.ndarray, frame: str, position: np.ndarray) -> Messages:
     """``PoseStamped`` messages at (n, 3) positions (m), identity orientation."""
     batch = CdrBatch(len(t_ns))
     batch.header(t_ns, frame)
@@ -168,7 +168,7 @@ def pose_messages(t_ns: np.ndarray, frame: str, position: np.ndarray) -> list[by
     return batch.messages()
 
 
-def wrench_messages(t_ns: np.ndarray, frame: str, force: np.ndarray) -> list[bytes]:
+def wrench_messages(t_ns: np.ndarray, frame: str, force: np.ndarray) -> Messages:
     """``WrenchStamped`` messages of (n, 3) forces (N), zero torque."""
     batch = CdrBatch(len(t_ns))
     batch.header(t_ns, frame)
@@ -182,7 +182,7 @@ def tf_messages(
     frames: list[tuple[str, str]],
     translation: np.ndarray,
     rotation: np.ndarray,
-) -> list[bytes]:
+) -> Messages:
     """``TFMessage`` messages, each with one transform per (parent, child) of ``frames``.
 
     Parameters
@@ -257,13 +257,6 @@ def write_mcap(
     dict[str, int]
         Messages written per topic.
     """
-    try:
-        from mcap.writer import CompressionType, Writer
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "writing MCAP needs the optional 'mcap' package: pip install 'rehabplan[ros]'"
-        ) from exc
-
     t = time_ns(stream.time_s)
     n = t.size
     if n == 0 or np.any(np.diff(t) <= 0):
@@ -274,7 +267,7 @@ def write_mcap(
     frames = [parents[name] for name in JOINT_NAMES] + [(BASE, FOOT_TARGET)]
     tf_t = np.concatenate([translation, stream.foot_target_m[:, None, :]], axis=1)
     tf_r = np.concatenate([rotation, np.broadcast_to(IDENTITY, (n, 1, 4))], axis=1)
-    per_sample: dict[str, list[bytes]] = {
+    per_sample: dict[str, Messages] = {
         "/rehabplan/joint_states": joint_state_messages(t, position, velocity),
         "/rehabplan/foot_target": pose_messages(t, BASE, stream.foot_target_m),
         "/tf": tf_messages(t, frames, tf_t, tf_r),
@@ -285,7 +278,7 @@ def write_mcap(
     per_sample |= {topic: float64_messages(v) for topic, v in stream.scalars.items()}
     cache: dict[str, bytes] = {}
     per_sample |= {
-        topic: [cache.setdefault(s, string_message(s)) for s in values]
+        topic: Messages.of([cache.setdefault(s, string_message(s)) for s in values])
         for topic, values in stream.texts.items()
     }
     if set(per_sample) | set(LATCHED) != set(topics):
@@ -297,27 +290,37 @@ def write_mcap(
     static_r = np.array([[urdf.fixed_transform(j)[1] for j in static]])
     static_frames = [(j.parent, j.child) for j in static]
     once = {
-        "/tf_static": tf_messages(t[:1], static_frames, static_t, static_r)[0],
-        "/robot_description": string_message(urdf.to_xml()),
+        "/tf_static": tf_messages(t[:1], static_frames, static_t, static_r),
+        "/robot_description": Messages.of([string_message(urdf.to_xml())]),
     }
+    names = list(topics)
+    channels = [
+        Channel(
+            topic=topic,
+            message_encoding="cdr",
+            schema_name=datatype,
+            schema_encoding="ros2msg",
+            schema=definition(datatype).encode(),
+            metadata={"offered_qos_profiles": qos_profile(topic in LATCHED)},
+        )
+        for topic, datatype in topics.items()
+    ]
+    streams = [
+        Stream(names.index(topic), t[:1], np.zeros(1, dtype=np.int64), messages)
+        for topic, messages in once.items()
+    ] + [
+        Stream(names.index(topic), t, np.arange(n, dtype=np.int64), messages)
+        for topic, messages in per_sample.items()
+    ]
     with path.open("wb") as fh:
-        writer = Writer(fh, compression=CompressionType.ZSTD)
-        writer.start(profile="ros2", library=f"rehabplan {__version__}")
-        channel = {}
-        for topic, datatype in topics.items():
-            schema = writer.register_schema(datatype, "ros2msg", definition(datatype).encode())
-            qos = {"offered_qos_profiles": qos_profile(topic in LATCHED)}
-            channel[topic] = writer.register_channel(topic, "cdr", schema, qos)
-        for topic, data in once.items():
-            writer.add_message(channel[topic], int(t[0]), data, int(t[0]), 0)
-        order = [(channel[topic], messages) for topic, messages in per_sample.items()]
-        add = writer.add_message
-        for k in range(n):
-            stamp = int(t[k])
-            for cid, messages in order:
-                add(cid, stamp, messages[k], stamp, k)
-        writer.add_metadata("rehabplan", metadata)
-        writer.finish()
+        write_mcap_file(
+            fh,
+            profile="ros2",
+            library=f"rehabplan {__version__}",
+            channels=channels,
+            streams=streams,
+            metadata={"rehabplan": metadata},
+        )
     return {topic: len(m) for topic, m in per_sample.items()} | dict.fromkeys(once, 1)
 
 

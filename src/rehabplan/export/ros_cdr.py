@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rehabplan.export.mcap_file import Messages
+
 HEADER = b"\x00\x01\x00\x00"
 """CDR encapsulation header: plain CDR, little-endian."""
 
@@ -106,13 +108,11 @@ class CdrBatch:
         q = np.asarray(values, dtype=float)
         self._put(np.broadcast_to(q, (self.n, 4)), "<f8")
 
-    def messages(self) -> list[bytes]:
+    def messages(self) -> Messages:
         """The ``n`` encoded messages."""
         buf = np.zeros((self.n, len(HEADER) + self._size), dtype=np.uint8)
         buf[:, : len(HEADER)] = np.frombuffer(HEADER, dtype=np.uint8)
         for offset, raw in self._fields:
             start = len(HEADER) + offset
             buf[:, start : start + raw.shape[-1]] = raw
-        blob = buf.tobytes()
-        width = buf.shape[1]
-        return [blob[k * width : (k + 1) * width] for k in range(self.n)]
+        return Messages.rows(buf)
