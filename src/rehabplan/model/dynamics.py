@@ -22,6 +22,7 @@ from rehabplan.model.kinematics import (
     Pose,
     body_angular_jacobian,
     body_motion,
+    cross,
     points_acceleration,
     points_jacobian,
     points_world,
@@ -55,7 +56,7 @@ def generalised_inertial_forces(
     inertia_world = np.einsum("nbij,bjk,nblk->nbil", pose.rot, inertia.inertia, pose.rot)
     moment = np.einsum("nbij,nbj->nbi", inertia_world, motion.alpha)
     if gyroscopic:
-        moment += np.cross(motion.omega, np.einsum("nbij,nbj->nbi", inertia_world, motion.omega))
+        moment += cross(motion.omega, np.einsum("nbij,nbj->nbi", inertia_world, motion.omega))
     ang_jac = body_angular_jacobian(pose)
     return np.einsum("nbij,nbi->nj", jac, force) + np.einsum("nbij,nbi->nj", ang_jac, moment)
 

@@ -14,6 +14,7 @@ from functools import cached_property
 from typing import Literal, overload
 
 import numpy as np
+from numba import njit
 
 from rehabplan.model.kinematics import (
     DOF_BODY,
@@ -81,13 +82,19 @@ class MusclePaths:
             skipped[k, list(points)] = True
         assign = np.zeros((len(start), self.n_muscles))
         assign[np.arange(len(start)), muscle] = 1.0
+        moves_start, moves_end = _moves(self.body[start]), _moves(self.body[end])
+        first_dof = [dofs[0] for dofs in JOINT_DOFS]
         return Segments(
             start=np.array(start),
             end=np.array(end),
             skipped=skipped,
             assign=assign,
-            moves_start=_moves(self.body[start]),
-            moves_end=_moves(self.body[end]),
+            moves_start=moves_start,
+            moves_end=moves_end,
+            muscle=np.array(muscle),
+            skipped_from=np.concatenate([[0], np.cumsum([len(b) for b in between])]).astype(int),
+            skipped_points=np.array([p for b in between for p in b], dtype=int),
+            joint_sign=(moves_end[:, first_dof] - moves_start[:, first_dof]).astype(np.int64),
         )
 
 
@@ -103,8 +110,11 @@ def _moves(body: np.ndarray) -> np.ndarray:
 class Segments:
     """Candidate path segments: segment k joins point ``start[k]`` to ``end[k]`` and exists in
     a frame when both are active and every point in ``skipped[k]`` (the conditional points
-    between them) is inactive.  ``assign`` (S, M) maps segments to actuators; ``moves_start``
-    and ``moves_end`` (S, 7) say which DOFs move each end."""
+    between them) is inactive.  ``assign`` (S, M) maps segments to actuators (``muscle`` (S,)
+    its index form); ``moves_start`` and ``moves_end`` (S, 7) say which DOFs move each end, and
+    ``joint_sign`` (S, 3) is +1 (-1) where hip, knee or ankle moves the end (start) alone.  The
+    points a segment skips are also listed end to end: ``skipped_points[skipped_from[k]:
+    skipped_from[k + 1]]``."""
 
     start: np.ndarray
     end: np.ndarray
@@ -112,6 +122,10 @@ class Segments:
     assign: np.ndarray
     moves_start: np.ndarray
     moves_end: np.ndarray
+    muscle: np.ndarray
+    skipped_from: np.ndarray
+    skipped_points: np.ndarray
+    joint_sign: np.ndarray
 
     def present(self, active: np.ndarray) -> np.ndarray:
         """(N, S) bool: which segments exist, from the points' activity (N, P)."""
@@ -155,16 +169,85 @@ def path_state(paths: MusclePaths, pose: Pose, q: np.ndarray) -> PathState:
     return PathState(world=world, active=active, moving_rate=rate)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product along the last axis, for large arrays."""
-    return np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
+@njit(cache=True, nogil=True)
+def segment_present(
+    active: np.ndarray,
+    i: int,
+    s: int,
+    start: np.ndarray,
+    end: np.ndarray,
+    skipped_from: np.ndarray,
+    skipped_points: np.ndarray,
+) -> bool:
+    """Whether segment ``s`` exists in frame ``i`` (:meth:`Segments.present`, compiled)."""
+    if not (active[i, start[s]] and active[i, end[s]]):
+        return False
+    for k in range(skipped_from[s], skipped_from[s + 1]):
+        if active[i, skipped_points[k]]:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _path_kernel(
+    world: np.ndarray,
+    active: np.ndarray,
+    moving_rate: np.ndarray,
+    origin: np.ndarray,
+    axes: np.ndarray,
+    knee_shift: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    muscle: np.ndarray,
+    skipped_from: np.ndarray,
+    skipped_points: np.ndarray,
+    joint_sign: np.ndarray,
+    lengths: np.ndarray,
+    arms: np.ndarray,
+) -> None:
+    """Add every present segment's length to ``lengths`` (N, M) and its ``dL/dq`` to
+    ``arms`` (N, 7, M) with a minus sign, frame by frame (see :func:`lengths_and_moment_arms`)."""
+    for i in range(world.shape[0]):
+        for s in range(start.size):
+            if not segment_present(active, i, s, start, end, skipped_from, skipped_points):
+                continue
+            a, b = start[s], end[s]
+            v0 = world[i, b, 0] - world[i, a, 0]
+            v1 = world[i, b, 1] - world[i, a, 1]
+            v2 = world[i, b, 2] - world[i, a, 2]
+            length = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            m = muscle[s]
+            lengths[i, m] += length
+            scale = 1.0 / length if length > 0.0 else 1.0
+            u0, u1, u2 = v0 * scale, v1 * scale, v2 * scale
+            knee = (
+                (moving_rate[i, b, 0] - moving_rate[i, a, 0]) * u0
+                + (moving_rate[i, b, 1] - moving_rate[i, a, 1]) * u1
+                + (moving_rate[i, b, 2] - moving_rate[i, a, 2]) * u2
+            )
+            for c in range(3):
+                sign = joint_sign[s, c]
+                if sign == 0:
+                    continue
+                p = b if sign > 0 else a
+                r0 = world[i, p, 0] - origin[i, c, 0]
+                r1 = world[i, p, 1] - origin[i, c, 1]
+                r2 = world[i, p, 2] - origin[i, c, 2]
+                w0 = sign * (r1 * u2 - r2 * u1)
+                w1 = sign * (r2 * u0 - r0 * u2)
+                w2 = sign * (r0 * u1 - r1 * u0)
+                if c == 1:  # the knee: rotation and the knee centre's translation
+                    knee += w0 * axes[i, 3, 0] + w1 * axes[i, 3, 1] + w2 * axes[i, 3, 2]
+                    knee += sign * (
+                        knee_shift[i, 0] * u0 + knee_shift[i, 1] * u1 + knee_shift[i, 2] * u2
+                    )
+                else:
+                    first = 0 if c == 0 else 4  # the hip's DOFs 0-2, the ankle's 4-6
+                    for j in range(first, first + 3):
+                        arms[i, j, m] -= (
+                            w0 * axes[i, j, 0] + w1 * axes[i, j, 1] + w2 * axes[i, j, 2]
+                        )
+            arms[i, 3, m] -= knee
 
 
 @overload
@@ -186,26 +269,23 @@ def lengths_and_moment_arms(
     unit vector), plus the knee's translation and the moving points' own motion along u.
     """
     seg = paths.segments
-    present = seg.present(state.active).astype(float)
-    p_start, p_end = state.world[:, seg.start], state.world[:, seg.end]
-    vec = p_end - p_start
-    length = np.linalg.norm(vec, axis=-1)
-    lengths = (present * length) @ seg.assign
-    if not with_moment_arms:
-        return lengths, None
-    unit = vec * (present / np.where(length > 0.0, length, 1.0))[:, :, None]
-    dl = np.zeros(length.shape + (N_DOF,))
-    for centre, dofs in enumerate(JOINT_DOFS):
-        # Every DOF of a joint moves the same bodies; only segments with exactly one end moved
-        # by the joint change length with it: by e_j · ((p − c) × u) at the moved end.
-        sign = seg.moves_end[:, dofs[0]] - seg.moves_start[:, dofs[0]]
-        rows = np.flatnonzero(sign)
-        moved = np.where((sign[rows] > 0)[None, :, None], p_end[:, rows], p_start[:, rows])
-        moment = sign[rows, None] * _cross(moved - pose.origin[:, None, centre, :], unit[:, rows])
-        dl[:, rows[:, None], dofs[None, :]] = moment @ np.swapaxes(pose.axes[:, dofs], 1, 2)
-        if centre == 1:
-            dl[:, rows, 3] += sign[rows] * np.einsum("ni,nsi->ns", pose.knee_shift, unit[:, rows])
-    dl[:, :, 3] += np.einsum(
-        "nsi,nsi->ns", state.moving_rate[:, seg.end] - state.moving_rate[:, seg.start], unit
+    n = state.world.shape[0]
+    lengths = np.zeros((n, paths.n_muscles))
+    arms = np.zeros((n, N_DOF, paths.n_muscles))
+    _path_kernel(
+        np.ascontiguousarray(state.world),
+        np.ascontiguousarray(state.active),
+        np.ascontiguousarray(state.moving_rate),
+        np.ascontiguousarray(pose.origin),
+        np.ascontiguousarray(pose.axes),
+        np.ascontiguousarray(pose.knee_shift),
+        seg.start,
+        seg.end,
+        seg.muscle,
+        seg.skipped_from,
+        seg.skipped_points,
+        seg.joint_sign,
+        lengths,
+        arms,
     )
-    return lengths, -(np.swapaxes(dl, 1, 2) @ seg.assign)
+    return lengths, arms if with_moment_arms else None

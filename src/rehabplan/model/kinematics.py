@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.interpolate import CubicSpline
 
 from rehabplan.model.schema import N_DOF
@@ -31,6 +32,14 @@ JOINT_DOFS = (np.array([0, 1, 2]), np.array([3]), np.array([4, 5, 6]))
 
 DOF_MOVES_BODY = np.array([[j_body <= b for b in (FEMUR, TIBIA, FOOT)] for j_body in DOF_BODY])
 """(7, 3) bool: DOF j moves body b."""
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product along the last axis, broadcast (the products of :func:`numpy.cross`,
+    without its set-up cost on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def rot_x(a: np.ndarray) -> np.ndarray:
@@ -160,6 +169,26 @@ def joint_centres(pose: Pose) -> np.ndarray:
     return pose.origin[:, DOF_BODY]
 
 
+@njit(cache=True, nogil=True)
+def _points_kernel(
+    rot: np.ndarray, origin: np.ndarray, body: np.ndarray, local: np.ndarray, out: np.ndarray
+) -> None:
+    """``out[n, p] = origin[n, b] + rot[n, b] @ local[p]`` with ``b = body[p]`` (pelvis
+    points, ``b = -1``, as given)."""
+    for i in range(out.shape[0]):
+        for p in range(body.size):
+            b = body[p]
+            for r in range(3):
+                if b < 0:
+                    out[i, p, r] = local[p, r]
+                else:
+                    out[i, p, r] = origin[i, b, r] + (
+                        rot[i, b, r, 0] * local[p, 0]
+                        + rot[i, b, r, 1] * local[p, 1]
+                        + rot[i, b, r, 2] * local[p, 2]
+                    )
+
+
 def points_world(pose: Pose, body: np.ndarray, local: np.ndarray) -> np.ndarray:
     """Positions of points fixed in the leg's bodies, (N, P, 3).
 
@@ -168,21 +197,16 @@ def points_world(pose: Pose, body: np.ndarray, local: np.ndarray) -> np.ndarray:
     body : numpy.ndarray
         (P,) body index of each point (0 femur, 1 tibia, 2 foot, -1 pelvis).
     local : numpy.ndarray
-        (P, 3) or (N, P, 3) positions in the body frames (pelvis points: pelvis frame) (m).
+        (P, 3) positions in the body frames (pelvis points: pelvis frame) (m).
     """
-    n = pose.rot.shape[0]
-    world = np.empty((n, body.size, 3))
-    for b in (PELVIS, FEMUR, TIBIA, FOOT):
-        idx = np.flatnonzero(body == b)
-        if idx.size == 0:
-            continue
-        pts = local[..., idx, :]
-        if b == PELVIS:
-            world[:, idx] = pts
-        elif pts.ndim == 2:
-            world[:, idx] = pose.origin[:, None, b] + pts @ np.swapaxes(pose.rot[:, b], 1, 2)
-        else:
-            world[:, idx] = pose.origin[:, None, b] + np.einsum("nij,npj->npi", pose.rot[:, b], pts)
+    world = np.empty((pose.rot.shape[0], body.size, 3))
+    _points_kernel(
+        np.ascontiguousarray(pose.rot),
+        np.ascontiguousarray(pose.origin),
+        np.asarray(body, dtype=np.int64),
+        np.ascontiguousarray(local, dtype=float),
+        world,
+    )
     return world
 
 
@@ -197,7 +221,7 @@ def points_jacobian(pose: Pose, body: np.ndarray, world: np.ndarray) -> np.ndarr
         (N, P, 3) their positions from :func:`points_world` (m).
     """
     lever = world[:, :, None, :] - joint_centres(pose)[:, None, :, :]  # (N, P, 7, 3)
-    cols = np.cross(pose.axes[:, None, :, :], lever)
+    cols = cross(pose.axes[:, None, :, :], lever)
     cols[:, :, 3, :] += pose.knee_shift[:, None, :]
     moves = np.zeros((body.size, N_DOF), dtype=bool)
     leg = body != PELVIS
@@ -239,7 +263,7 @@ def body_motion(pose: Pose, qd: np.ndarray, qdd: np.ndarray) -> BodyMotion:
     # Each axis is fixed in the frame that the preceding rotations produce; its rate of change
     # is the angular velocity of that frame crossed with it.
     frame_rate = np.cumsum(w, axis=1) - w
-    e_dot = np.cross(frame_rate, e)
+    e_dot = cross(frame_rate, e)
     a = e * qdd[:, :, None] + e_dot * qd[:, :, None]
     omega = np.stack([w[:, :3].sum(1), w[:, :4].sum(1), w.sum(1)], axis=1)
     alpha = np.stack([a[:, :3].sum(1), a[:, :4].sum(1), a.sum(1)], axis=1)
@@ -248,15 +272,15 @@ def body_motion(pose: Pose, qd: np.ndarray, qdd: np.ndarray) -> BodyMotion:
     u = pose.origin[:, TIBIA] - pose.origin[:, FEMUR]
     shift_rate = pose.knee_shift * qd[:, 3:4]  # R_f t' theta_dot
     acc_t = (
-        np.cross(al_f, u)
-        + np.cross(w_f, np.cross(w_f, u))
-        + 2.0 * np.cross(w_f, shift_rate)
+        cross(al_f, u)
+        + cross(w_f, cross(w_f, u))
+        + 2.0 * cross(w_f, shift_rate)
         + pose.knee_shift2 * qd[:, 3:4] ** 2
         + pose.knee_shift * qdd[:, 3:4]
     )
     d = pose.origin[:, FOOT] - pose.origin[:, TIBIA]
     w_t, al_t = omega[:, TIBIA], alpha[:, TIBIA]
-    acc_a = acc_t + np.cross(al_t, d) + np.cross(w_t, np.cross(w_t, d))
+    acc_a = acc_t + cross(al_t, d) + cross(w_t, cross(w_t, d))
     origin_acc = np.stack([np.zeros_like(acc_t), acc_t, acc_a], axis=1)
     return BodyMotion(omega=omega, alpha=alpha, origin_acc=origin_acc)
 
@@ -267,4 +291,4 @@ def points_acceleration(
     """Accelerations of points fixed in leg bodies, (N, P, 3) m/s² (``body`` (P,) in 0..2)."""
     d = world - pose.origin[:, body]
     w, al = motion.omega[:, body], motion.alpha[:, body]
-    return motion.origin_acc[:, body] + np.cross(al, d) + np.cross(w, np.cross(w, d))
+    return motion.origin_acc[:, body] + cross(al, d) + cross(w, cross(w, d))

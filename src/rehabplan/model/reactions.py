@@ -15,13 +15,45 @@ to the tibial axis depends on flexion (van Eijden et al. 1985; see the model fil
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.interpolate import PchipInterpolator
 
-from rehabplan.model.geometry import MusclePaths, PathState
+from rehabplan.model.geometry import MusclePaths, PathState, segment_present
 from rehabplan.model.kinematics import TIBIA, BodyMotion, Pose, points_acceleration, points_world
 
 DISTAL_BODIES = {"hip": (0, 1, 2), "knee": (1, 2), "ankle": (2,)}
 """Bodies distal to each joint (0 femur, 1 tibia, 2 foot)."""
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pull_kernel(
+    world: np.ndarray,
+    active: np.ndarray,
+    rows: np.ndarray,
+    sign: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    muscle: np.ndarray,
+    skipped_from: np.ndarray,
+    skipped_points: np.ndarray,
+    pull: np.ndarray,
+) -> None:
+    """Add ``sign[k]`` times the unit vector of every present segment ``rows[k]`` to its
+    actuator's ``pull`` (N, M, 3), frame by frame."""
+    for i in range(world.shape[0]):
+        for k in range(rows.size):
+            s = rows[k]
+            if not segment_present(active, i, s, start, end, skipped_from, skipped_points):
+                continue
+            a, b = start[s], end[s]
+            v0 = world[i, b, 0] - world[i, a, 0]
+            v1 = world[i, b, 1] - world[i, a, 1]
+            v2 = world[i, b, 2] - world[i, a, 2]
+            scale = sign[k] / np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            m = muscle[s]
+            pull[i, m, 0] += v0 * scale
+            pull[i, m, 1] += v1 * scale
+            pull[i, m, 2] += v2 * scale
 
 
 def pull_directions(paths: MusclePaths, state: PathState, bodies: tuple[int, ...]) -> np.ndarray:
@@ -36,10 +68,20 @@ def pull_directions(paths: MusclePaths, state: PathState, bodies: tuple[int, ...
     rows = np.flatnonzero(inside[seg.start] != inside[seg.end])
     # the subsystem end pulls toward the other end: +unit if the start is inside, else -unit
     sign = np.where(inside[seg.start[rows]], 1.0, -1.0)
-    weight = seg.present(state.active)[:, rows] * sign
-    vec = state.world[:, seg.end[rows]] - state.world[:, seg.start[rows]]
-    unit = vec * (weight / np.linalg.norm(vec, axis=-1))[:, :, None]
-    return np.swapaxes(np.swapaxes(unit, 1, 2) @ seg.assign[rows], 1, 2)
+    pull = np.zeros((state.world.shape[0], paths.n_muscles, 3))
+    _pull_kernel(
+        np.ascontiguousarray(state.world),
+        np.ascontiguousarray(state.active),
+        rows,
+        sign,
+        seg.start,
+        seg.end,
+        seg.muscle,
+        seg.skipped_from,
+        seg.skipped_points,
+        pull,
+    )
+    return pull
 
 
 def patellar_tendon_directions(
