@@ -41,8 +41,9 @@ the one the certificate checked at those samples (:attr:`~rehabplan.robot.certif
 not computed a second time.
 
 Messages are encoded by :class:`~rehabplan.export.ros_cdr.CdrBatch` (the bytes of
-``mcap_ros2``'s encoder, which takes about 100 µs a message against under 1 µs;
-``benchmarks/results/ros.md``) and written with ``mcap``'s writer.
+``mcap_ros2``'s encoder, which takes about 100 µs a message against under 1 µs) and written a
+chunk at a time by :func:`rehabplan.export.mcap_file.write_mcap` (the bytes of ``mcap``'s
+writer, which takes about 8 µs a message; ``benchmarks/results/ros.md``).
 """
 
 from __future__ import annotations
@@ -229,38 +230,22 @@ class RosStream:
     texts: dict[str, list[str]]
 
 
-def write_mcap(
-    path: Path,
-    stream: RosStream,
-    urdf: LegUrdf,
-    topics: dict[str, str],
-    metadata: dict[str, str],
-) -> dict[str, int]:
-    """Write ``stream`` as an MCAP file of ``topics`` (profile ``ros2``, zstd chunks).
+def ros_streams(
+    stream: RosStream, urdf: LegUrdf, topics: dict[str, str], path_name: str
+) -> tuple[list[Channel], list[Stream]]:
+    """The channels of ``topics`` (``ros2msg`` schemas, CDR, QoS profiles) and their messages:
+    one per sample on every topic of ``stream``, one at the first sample on the latched ones.
 
-    Parameters
-    ----------
-    path : Path
-        The file to write (inside an all-or-nothing folder: a failure leaves it partial).
-    stream : RosStream
-        The samples; every topic of ``topics`` but the latched ones must be in it.
-    urdf : LegUrdf
-        The leg: joint states and ``/tf`` from its joints, ``/tf_static`` from its fixed
-        joints, ``/robot_description`` its document.
-    topics : dict[str, str]
-        Topic → message type (:data:`TOPICS` or :data:`SIMULATION_TOPICS`).
-    metadata : dict[str, str]
-        The ``rehabplan`` metadata record.
-
-    Returns
-    -------
-    dict[str, int]
-        Messages written per topic.
+    Raises
+    ------
+    ModelError
+        If the sample times do not increase, or ``stream`` lacks a topic of ``topics`` (the
+        message names ``path_name``).
     """
     t = time_ns(stream.time_s)
     n = t.size
     if n == 0 or np.any(np.diff(t) <= 0):
-        raise ModelError(f"{path.name}: sample times must increase; nothing written")
+        raise ModelError(f"{path_name}: sample times must increase; nothing written")
     position, velocity = urdf.joint_states(stream.q, stream.qd)
     translation, rotation = urdf.transforms(position)
     parents = {j.name: (j.parent, j.child) for j in urdf.joints}
@@ -283,7 +268,7 @@ def write_mcap(
     }
     if set(per_sample) | set(LATCHED) != set(topics):
         raise ModelError(
-            f"{path.name}: the data's topics {sorted(per_sample)} are not those of {sorted(topics)}"
+            f"{path_name}: the data's topics {sorted(per_sample)} are not those of {sorted(topics)}"
         )
     static = urdf.fixed
     static_t = np.array([[j.xyz for j in static]])
@@ -312,6 +297,39 @@ def write_mcap(
         Stream(names.index(topic), t, np.arange(n, dtype=np.int64), messages)
         for topic, messages in per_sample.items()
     ]
+    return channels, streams
+
+
+def write_mcap(
+    path: Path,
+    stream: RosStream,
+    urdf: LegUrdf,
+    topics: dict[str, str],
+    metadata: dict[str, str],
+) -> dict[str, int]:
+    """Write ``stream`` as an MCAP file of ``topics`` (profile ``ros2``, zstd chunks;
+    :func:`ros_streams`, :func:`rehabplan.export.mcap_file.write_mcap`).
+
+    Parameters
+    ----------
+    path : Path
+        The file to write (inside an all-or-nothing folder: a failure leaves it partial).
+    stream : RosStream
+        The samples; every topic of ``topics`` but the latched ones must be in it.
+    urdf : LegUrdf
+        The leg: joint states and ``/tf`` from its joints, ``/tf_static`` from its fixed
+        joints, ``/robot_description`` its document.
+    topics : dict[str, str]
+        Topic → message type (:data:`TOPICS` or :data:`SIMULATION_TOPICS`).
+    metadata : dict[str, str]
+        The ``rehabplan`` metadata record.
+
+    Returns
+    -------
+    dict[str, int]
+        Messages written per topic.
+    """
+    channels, streams = ros_streams(stream, urdf, topics, path.name)
     with path.open("wb") as fh:
         write_mcap_file(
             fh,
@@ -321,7 +339,7 @@ def write_mcap(
             streams=streams,
             metadata={"rehabplan": metadata},
         )
-    return {topic: len(m) for topic, m in per_sample.items()} | dict.fromkeys(once, 1)
+    return {channels[s.channel].topic: len(s.messages) for s in streams}
 
 
 def _sha256(path: Path) -> str:
