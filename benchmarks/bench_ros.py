@@ -221,7 +221,7 @@ def main() -> None:
         "",
         f"Target: the export under {TARGET_S:g} s. "
         + " ".join(
-            f"{label.capitalize()}: {c['ros'][1]:.2f} s of CPU, "
+            f"{label[0].upper() + label[1:]}: {c['ros'][1]:.2f} s of CPU, "
             f"{'within' if c['ros'][1] < TARGET_S else 'over'} the target "
             f"(certificate passed = {c['passed']})."
             for label, c in cases.items()

@@ -46,6 +46,12 @@ def com_kinematics(pose: Pose, inertia: Inertia) -> tuple[np.ndarray, np.ndarray
     return world, points_jacobian(pose, BODY_INDEX, world)
 
 
+def world_inertia(pose: Pose, inertia: Inertia) -> np.ndarray:
+    """(N, 3, 3, 3) inertia of each body about its centre of mass, pelvis axes (kg m²):
+    ``R I R^T`` (two batched matrix products)."""
+    return pose.rot @ inertia.inertia @ np.swapaxes(pose.rot, -1, -2)
+
+
 def generalised_inertial_forces(
     pose: Pose, motion: BodyMotion, inertia: Inertia, gravity: np.ndarray, gyroscopic: bool
 ) -> np.ndarray:
@@ -53,7 +59,7 @@ def generalised_inertial_forces(
     com, jac = com_kinematics(pose, inertia)
     acc = points_acceleration(pose, motion, BODY_INDEX, com)
     force = inertia.mass[None, :, None] * (acc - gravity)
-    inertia_world = np.einsum("nbij,bjk,nblk->nbil", pose.rot, inertia.inertia, pose.rot)
+    inertia_world = world_inertia(pose, inertia)
     moment = np.einsum("nbij,nbj->nbi", inertia_world, motion.alpha)
     if gyroscopic:
         moment += cross(motion.omega, np.einsum("nbij,nbj->nbi", inertia_world, motion.omega))
@@ -106,7 +112,7 @@ def mechanical_energy(
     com, jac = com_kinematics(pose, inertia)
     v = np.einsum("nbij,nj->nbi", jac, qd)
     w = np.einsum("nbij,nj->nbi", body_angular_jacobian(pose), qd)
-    inertia_world = np.einsum("nbij,bjk,nblk->nbil", pose.rot, inertia.inertia, pose.rot)
+    inertia_world = world_inertia(pose, inertia)
     kinetic = 0.5 * np.einsum("b,nbi,nbi->n", inertia.mass, v, v) + 0.5 * np.einsum(
         "nbi,nbij,nbj->n", w, inertia_world, w
     )
