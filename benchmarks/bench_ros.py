@@ -49,13 +49,8 @@ from test_safety_export import hand_built_program  # noqa: E402
 
 from rehabplan.evaluation import Context  # noqa: E402
 from rehabplan.export.mcap_file import write_mcap  # noqa: E402
-from rehabplan.export.ros import (  # noqa: E402
-    MCAP_FILE,
-    TOPICS,
-    RosStream,
-    export_ros,
-    ros_streams,
-)
+from rehabplan.export.ros import MCAP_FILE, export_ros  # noqa: E402
+from rehabplan.export.ros_bag import TOPICS, RosStream, ros_streams  # noqa: E402
 from rehabplan.export.urdf import build_urdf  # noqa: E402
 from rehabplan.io.outputs import write_program_outputs  # noqa: E402
 from rehabplan.io.program_folder import load_design  # noqa: E402

@@ -19,17 +19,12 @@ import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Context
-from rehabplan.export.ros import (
-    MCAP_FILE,
-    SIMULATION_TOPICS,
-    TOPICS,
-    URDF_FILE,
-    export_ros,
-    write_simulation_mcap,
-)
+from rehabplan.export.ros import MCAP_FILE, URDF_FILE, export_ros, write_simulation_mcap
+from rehabplan.export.ros_bag import SIMULATION_TOPICS, TOPICS
 from rehabplan.export.ros_cdr import CdrBatch
 from rehabplan.export.ros_messages import definition
-from rehabplan.export.urdf import JOINT_NAMES, build_urdf, quaternion_matrix
+from rehabplan.export.rotations import quaternion_matrix
+from rehabplan.export.urdf import JOINT_NAMES, build_urdf
 from rehabplan.io.program_folder import LoadedDesign, load_design
 from rehabplan.robot.physics import program_physics
 from rehabplan.robot.program import (
@@ -540,7 +535,7 @@ def test_a_stream_without_a_topics_data_is_an_error(
     standard_model: rp.LegModel, tmp_path: Path
 ) -> None:
     from rehabplan.errors import ModelError
-    from rehabplan.export.ros import RosStream, write_mcap
+    from rehabplan.export.ros_bag import RosStream, write_mcap
 
     n = 5
     stream = RosStream(

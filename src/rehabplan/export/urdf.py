@@ -25,13 +25,20 @@ shank (radius a fixed share of their length), a box from heel to toe, and a box 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
 from rehabplan.config import Sex, Side
+from rehabplan.export.rotations import (
+    align_z,
+    quaternion_matrix,
+    quaternion_multiply,
+    quaternion_of_rpy,
+    rotation_of,
+    rpy_of,
+)
+from rehabplan.export.urdf_xml import COLOURS, Joint, Link, joint_xml, link_xml
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import DOF_NAMES, N_DOF
 from rehabplan.robot.program import BasePose
@@ -49,140 +56,6 @@ FOOT_WIDTH, FOOT_HEIGHT = 0.35, 0.25
 """Width and height of the foot's box, as shares of its heel-to-toe length."""
 PELVIS_BOX = (0.11, 0.12, 0.19)
 """The pelvis box's x, y, z size as shares of stature."""
-
-
-@dataclass(frozen=True)
-class Joint:
-    """One URDF joint.
-
-    Attributes
-    ----------
-    name, kind, parent, child : str
-        Joint name, ``revolute``/``prismatic``/``fixed``, parent and child link.
-    xyz : numpy.ndarray
-        (3,) child frame origin in the parent frame at zero position (m).
-    rpy : numpy.ndarray
-        (3,) its roll, pitch, yaw: ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (rad).
-    axis : numpy.ndarray
-        (3,) unit axis in the joint frame.
-    limits : tuple[float, float]
-        Lower and upper position (rad or m).
-    """
-
-    name: str
-    kind: str
-    parent: str
-    child: str
-    xyz: np.ndarray
-    rpy: np.ndarray
-    axis: np.ndarray
-    limits: tuple[float, float] = (0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class Link:
-    """One URDF link: inertia (none for the massless links of a ball joint) and one shape.
-
-    Attributes
-    ----------
-    name : str
-    mass_kg : float or None
-    com_m : numpy.ndarray or None
-        (3,) centre of mass in the link frame (m).
-    inertia_kg_m2 : numpy.ndarray or None
-        (3, 3) inertia about the centre of mass, link axes.
-    shape : str or None
-        URDF geometry element, e.g. ``<cylinder radius=".." length=".."/>``.
-    shape_xyz, shape_rpy : numpy.ndarray or None
-        (3,) the shape's origin in the link frame (m, rad).
-    colour : str
-        Material name.
-    """
-
-    name: str
-    mass_kg: float | None = None
-    com_m: np.ndarray | None = None
-    inertia_kg_m2: np.ndarray | None = None
-    shape: str | None = None
-    shape_xyz: np.ndarray | None = None
-    shape_rpy: np.ndarray | None = None
-    colour: str = "bone"
-
-
-COLOURS = {"bone": "0.93 0.88 0.78 1", "skin": "0.86 0.67 0.55 1", "robot": "0.2 0.4 0.8 1"}
-
-
-def rpy_of(rotation: np.ndarray) -> np.ndarray:
-    """(3,) roll, pitch, yaw of a rotation matrix, ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (rad)."""
-    r = np.asarray(rotation, dtype=float)
-    pitch = -math.asin(max(-1.0, min(1.0, r[2, 0])))
-    if abs(r[2, 0]) < 1.0 - 1e-12:
-        return np.array([math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])])
-    return np.array([math.atan2(-r[1, 2], r[1, 1]), pitch, 0.0])
-
-
-def rotation_of(rpy: np.ndarray) -> np.ndarray:
-    """(3, 3) ``Rz(yaw) Ry(pitch) Rx(roll)`` of ``rpy`` (rad)."""
-    return quaternion_matrix(quaternion_of_rpy(np.asarray(rpy, dtype=float)[None, :]))[0]
-
-
-def quaternion_of_rpy(rpy: np.ndarray) -> np.ndarray:
-    """(n, 4) unit quaternions (x, y, z, w) of (n, 3) roll, pitch, yaw (rad)."""
-    half = 0.5 * np.asarray(rpy, dtype=float)
-    (cr, cp, cy), (sr, sp, sy) = np.cos(half).T, np.sin(half).T
-    return np.stack(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ],
-        axis=-1,
-    )
-
-
-def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, 4) Hamilton products ``a ⊗ b`` of (n, 4) or (4,) quaternions (x, y, z, w)."""
-    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
-
-
-def quaternion_matrix(quat: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotation matrices of (n, 4) unit quaternions (x, y, z, w)."""
-    x, y, z, w = np.moveaxis(np.asarray(quat, dtype=float), -1, 0)
-    return np.stack(
-        [
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - z * w),
-            2 * (x * z + y * w),
-            2 * (x * y + z * w),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - x * w),
-            2 * (x * z - y * w),
-            2 * (y * z + x * w),
-            1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    ).reshape(x.shape + (3, 3))
-
-
-def _align_z(direction: np.ndarray) -> np.ndarray:
-    """rpy of a rotation taking the z axis onto ``direction`` (a cylinder's axis)."""
-    d = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
-    v, c = np.cross([0.0, 0.0, 1.0], d), float(d[2])
-    if np.linalg.norm(v) < 1e-12:
-        return np.array([0.0 if c > 0 else math.pi, 0.0, 0.0])
-    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return rpy_of(np.eye(3) + k + k @ k / (1.0 + c))
 
 
 @dataclass(frozen=True)
@@ -296,54 +169,10 @@ class LegUrdf:
         ]
         for name, rgba in COLOURS.items():
             lines.append(f'  <material name="{name}"><color rgba="{rgba}"/></material>')
-        lines += [line for link in self.links for line in _link_xml(link)]
-        lines += [line for joint in self.joints for line in _joint_xml(joint)]
+        lines += [line for link in self.links for line in link_xml(link)]
+        lines += [line for joint in self.joints for line in joint_xml(joint)]
         lines.append("</robot>")
         return "\n".join(lines) + "\n"
-
-
-def _v(values: np.ndarray) -> str:
-    return " ".join(f"{float(v):.17g}" for v in values)
-
-
-def _link_xml(link: Link) -> list[str]:
-    out = [f"  <link name={quoteattr(link.name)}>"]
-    i = link.inertia_kg_m2
-    if link.mass_kg is not None and link.com_m is not None and i is not None:
-        out += [
-            "    <inertial>",
-            f'      <origin xyz="{_v(link.com_m)}" rpy="0 0 0"/>',
-            f'      <mass value="{link.mass_kg:.17g}"/>',
-            f'      <inertia ixx="{i[0, 0]:.17g}" ixy="{i[0, 1]:.17g}" ixz="{i[0, 2]:.17g}" '
-            f'iyy="{i[1, 1]:.17g}" iyz="{i[1, 2]:.17g}" izz="{i[2, 2]:.17g}"/>',
-            "    </inertial>",
-        ]
-    if link.shape is not None and link.shape_xyz is not None and link.shape_rpy is not None:
-        origin = f'<origin xyz="{_v(link.shape_xyz)}" rpy="{_v(link.shape_rpy)}"/>'
-        for element in ("visual", "collision"):
-            out.append(f"    <{element}>{origin}<geometry>{link.shape}</geometry>")
-            if element == "visual":
-                out.append(f'      <material name="{link.colour}"/>')
-            out.append(f"    </{element}>")
-    out.append("  </link>")
-    return out
-
-
-def _joint_xml(joint: Joint) -> list[str]:
-    out = [
-        f'  <joint name="{joint.name}" type="{joint.kind}">',
-        f'    <parent link="{joint.parent}"/>',
-        f'    <child link="{joint.child}"/>',
-        f'    <origin xyz="{_v(joint.xyz)}" rpy="{_v(joint.rpy)}"/>',
-    ]
-    if joint.kind != "fixed":
-        low, high = joint.limits
-        out += [
-            f'    <axis xyz="{_v(joint.axis)}"/>',
-            f'    <limit lower="{low:.17g}" upper="{high:.17g}" effort="0" velocity="0"/>',
-        ]
-    out.append("  </joint>")
-    return out
 
 
 def _cylinder(start: np.ndarray, end: np.ndarray, radius_share: float) -> dict:
@@ -352,7 +181,7 @@ def _cylinder(start: np.ndarray, end: np.ndarray, radius_share: float) -> dict:
     return {
         "shape": f'<cylinder radius="{radius_share * length:.6g}" length="{length:.6g}"/>',
         "shape_xyz": 0.5 * (np.asarray(start) + np.asarray(end)),
-        "shape_rpy": _align_z(d),
+        "shape_rpy": align_z(d),
     }
 
 
