@@ -22,7 +22,7 @@ import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 from numba import njit
@@ -298,12 +298,14 @@ def write_mcap(
         ids = channel_id[first:stop]
         _, seen = np.unique(ids, return_index=True)
         offsets: dict[int, int] = {}
-        indexes = []
+        indexes: list[bytes] = []
         for cid in ids[np.sort(seen)]:
             mine = ids == cid
             entries = np.column_stack([times[mine], start_at[mine]]).astype("<u8").tobytes()
             offsets[int(cid)] = index_start + sum(len(b) for b in indexes)
-            head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(entries), cid, len(entries))
+            head = struct.pack(
+                "<BQHI", Opcode.MESSAGE_INDEX, 6 + len(entries), int(cid), len(entries)
+            )
             indexes.append(head + entries)
         fh.write(b"".join(indexes))
         chunk_indexes.append(
@@ -337,7 +339,7 @@ def write_mcap(
         message_end_time=int(log_time[-1]),
         channel_message_counts={int(ids[k]): int(counts[k]) for k in by_first},
     )
-    groups = (
+    groups: tuple[tuple[int, list[Any]], ...] = (
         (Opcode.SCHEMA, schemas),
         (Opcode.CHANNEL, channel_records),
         (Opcode.STATISTICS, [statistics]),
