@@ -129,7 +129,8 @@ def _copy_pieces(out: np.ndarray, source: np.ndarray, start: np.ndarray, size: n
     """Write ``source[start[k]:start[k] + size[k]]`` for every k, end to end, into ``out``."""
     at = 0
     for k in range(start.size):
-        out[at : at + size[k]] = source[start[k] : start[k] + size[k]]
+        for j in range(size[k]):
+            out[at + j] = source[start[k] + j]
         at += size[k]
 
 
