@@ -13,8 +13,9 @@ certificate's knee shear published, URDF, MCAP):
 
 Beside them, in the same run and on the second program's states and messages:
 
-* the muscle-path geometry (lengths, moment arms, knee pull directions, path points) of the
-  compiled kernels against the plain NumPy formulas they replace (``tests/reference_paths.py``),
+* the muscle-path geometry (poses and path points, then lengths, moment arms and knee pull
+  directions: compiled kernels, against the plain NumPy formulas they replace,
+  ``tests/reference_paths.py``),
   and the whole ``model.analyse`` in the certificate's blocks of 2 048 states;
 * the MCAP writing: the chunk writer (:func:`rehabplan.export.mcap_file.write_mcap`) against
   ``mcap``'s ``Writer`` fed message by message (the previous code path; the two files are
@@ -55,7 +56,6 @@ from rehabplan.export.urdf import build_urdf  # noqa: E402
 from rehabplan.io.outputs import write_program_outputs  # noqa: E402
 from rehabplan.io.program_folder import load_design  # noqa: E402
 from rehabplan.model.geometry import lengths_and_moment_arms, path_state  # noqa: E402
-from rehabplan.model.kinematics import points_world  # noqa: E402
 from rehabplan.model.reactions import DISTAL_BODIES, pull_directions  # noqa: E402
 from rehabplan.robot.physics import PHYSICS_CHUNK  # noqa: E402
 from rehabplan.robot.program import export_robot, read_robot_program  # noqa: E402
@@ -122,11 +122,10 @@ def _geometry_times(loaded, samples) -> dict[str, tuple[float, float]]:
     paths = model.scaled.geometry.paths
     blocks = [slice(k, k + PHYSICS_CHUNK) for k in range(0, samples.time_s.size, PHYSICS_CHUNK)]
 
-    def run(points, lengths, pull) -> None:
+    def run(lengths, pull) -> None:
         for rows in blocks:
             q = samples.q[rows]
             pose = model.pose(q)
-            points(pose, paths.body, paths.local)
             state = path_state(paths, pose, q)
             lengths(paths, state, pose)
             pull(paths, state, DISTAL_BODIES["knee"])
@@ -143,8 +142,8 @@ def _geometry_times(loaded, samples) -> dict[str, tuple[float, float]]:
 
     ref = reference_paths
     return {
-        "compiled": _timed(run, points_world, lengths_and_moment_arms, pull_directions)[1],
-        "numpy": _timed(run, ref.points_world, ref.lengths_and_moment_arms, ref.pull_directions)[1],
+        "compiled": _timed(run, lengths_and_moment_arms, pull_directions)[1],
+        "numpy": _timed(run, ref.lengths_and_moment_arms, ref.pull_directions)[1],
         "analyse": _timed(analyse)[1],
     }
 
@@ -229,7 +228,7 @@ def main() -> None:
         "",
         "| step | new | baseline in the same run | baseline |",
         "|---|---:|---:|---|",
-        f"| muscle-path geometry (path points, lengths and moment arms, knee pull) of {n} states "
+        f"| muscle-path geometry (poses, path points, lengths and moment arms, knee pull) of {n} states "
         f"| {geometry['compiled'][1]:.2f} | {geometry['numpy'][1]:.2f} | the NumPy formulas "
         "(`tests/reference_paths.py`) |",
         f"| `model.analyse` of {n} states, blocks of {PHYSICS_CHUNK} | {geometry['analyse'][1]:.2f} "

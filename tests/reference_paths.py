@@ -1,6 +1,6 @@
 """The muscle-path geometry written as plain vectorised NumPy (the formulas
-:mod:`rehabplan.model` compiled): lengths and moment arms, the pull directions on a subsystem
-and body-fixed points.  A reference for ``tests/test_model_muscles.py`` and the baseline of
+:mod:`rehabplan.model` compiled): lengths and moment arms, and the pull directions on a
+subsystem.  A reference for ``tests/test_model_muscles.py`` and the baseline of
 ``benchmarks/bench_ros.py``."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from rehabplan.model.geometry import MusclePaths, PathState
-from rehabplan.model.kinematics import FEMUR, FOOT, JOINT_DOFS, PELVIS, TIBIA, Pose
+from rehabplan.model.kinematics import JOINT_DOFS, Pose
 from rehabplan.model.schema import N_DOF
 
 
@@ -74,27 +74,3 @@ def pull_directions(paths: MusclePaths, state: PathState, bodies: tuple[int, ...
     vec = state.world[:, seg.end[rows]] - state.world[:, seg.start[rows]]
     unit = vec * (weight / np.linalg.norm(vec, axis=-1))[:, :, None]
     return np.swapaxes(np.swapaxes(unit, 1, 2) @ seg.assign[rows], 1, 2)
-
-
-def points_world(pose: Pose, body: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """Positions of points fixed in the leg's bodies, (N, P, 3).
-
-    Parameters
-    ----------
-    body : numpy.ndarray
-        (P,) body index of each point (0 femur, 1 tibia, 2 foot, -1 pelvis).
-    local : numpy.ndarray
-        (P, 3) positions in the body frames (pelvis points: pelvis frame) (m).
-    """
-    n = pose.rot.shape[0]
-    world = np.empty((n, body.size, 3))
-    for b in (PELVIS, FEMUR, TIBIA, FOOT):
-        idx = np.flatnonzero(body == b)
-        if idx.size == 0:
-            continue
-        pts = local[idx]
-        if b == PELVIS:
-            world[:, idx] = pts
-        else:
-            world[:, idx] = pose.origin[:, None, b] + pts @ np.swapaxes(pose.rot[:, b], 1, 2)
-    return world

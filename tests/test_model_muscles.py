@@ -150,9 +150,9 @@ def test_passive_damping_opposes_motion(standard_model: rp.LegModel) -> None:
 
 @pytest.mark.parametrize("side", ["right", "left"])
 def test_compiled_path_geometry_equals_the_numpy_formulas(side: str) -> None:
-    """Lengths, moment arms, the knee pull directions and the path points of the compiled
-    kernels are the plain NumPy formulas' (``tests/reference_paths.py``) to rounding, at random
-    states over the whole range of motion (conditional via points on and off)."""
+    """Lengths, moment arms and the pull directions of the compiled kernels are the plain NumPy
+    formulas' (``tests/reference_paths.py``) to rounding, at random states over the whole range
+    of motion (conditional via points on and off)."""
     import reference_paths
 
     from rehabplan.model.geometry import lengths_and_moment_arms, path_state
@@ -162,13 +162,6 @@ def test_compiled_path_geometry_equals_the_numpy_formulas(side: str) -> None:
     q, _, _ = random_states(model, 500, seed=5)
     paths, pose = model.scaled.geometry.paths, model.pose(q)
     state = path_state(paths, pose, q)
-    fixed = np.setdiff1d(np.arange(paths.body.size), [k for k, _ in paths.moving])
-    np.testing.assert_allclose(
-        state.world[:, fixed],
-        reference_paths.points_world(pose, paths.body, paths.local)[:, fixed],
-        rtol=0,
-        atol=1e-15,
-    )
     lengths, arms = lengths_and_moment_arms(paths, state, pose)
     ref_lengths, ref_arms = reference_paths.lengths_and_moment_arms(paths, state, pose)
     assert np.ptp(state.active.sum(axis=1)) > 0  # some via points switch over these states

@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy.interpolate import CubicSpline
 
 from rehabplan.model.schema import N_DOF
@@ -169,26 +168,6 @@ def joint_centres(pose: Pose) -> np.ndarray:
     return pose.origin[:, DOF_BODY]
 
 
-@njit(cache=True, nogil=True)
-def _points_kernel(
-    rot: np.ndarray, origin: np.ndarray, body: np.ndarray, local: np.ndarray, out: np.ndarray
-) -> None:
-    """``out[n, p] = origin[n, b] + rot[n, b] @ local[p]`` with ``b = body[p]`` (pelvis
-    points, ``b = -1``, as given)."""
-    for i in range(out.shape[0]):
-        for p in range(body.size):
-            b = body[p]
-            for r in range(3):
-                if b < 0:
-                    out[i, p, r] = local[p, r]
-                else:
-                    out[i, p, r] = origin[i, b, r] + (
-                        rot[i, b, r, 0] * local[p, 0]
-                        + rot[i, b, r, 1] * local[p, 1]
-                        + rot[i, b, r, 2] * local[p, 2]
-                    )
-
-
 def points_world(pose: Pose, body: np.ndarray, local: np.ndarray) -> np.ndarray:
     """Positions of points fixed in the leg's bodies, (N, P, 3).
 
@@ -199,14 +178,16 @@ def points_world(pose: Pose, body: np.ndarray, local: np.ndarray) -> np.ndarray:
     local : numpy.ndarray
         (P, 3) positions in the body frames (pelvis points: pelvis frame) (m).
     """
-    world = np.empty((pose.rot.shape[0], body.size, 3))
-    _points_kernel(
-        np.ascontiguousarray(pose.rot),
-        np.ascontiguousarray(pose.origin),
-        np.asarray(body, dtype=np.int64),
-        np.ascontiguousarray(local, dtype=float),
-        world,
-    )
+    n = pose.rot.shape[0]
+    world = np.empty((n, body.size, 3))
+    for b in (PELVIS, FEMUR, TIBIA, FOOT):
+        idx = np.flatnonzero(body == b)
+        if idx.size == 0:
+            continue
+        if b == PELVIS:
+            world[:, idx] = local[idx]
+        else:
+            world[:, idx] = pose.origin[:, None, b] + local[idx] @ np.swapaxes(pose.rot[:, b], 1, 2)
     return world
 
 
