@@ -11,6 +11,7 @@ import pytest
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.designer import design
+from rehabplan.search_grid import SAFETY
 from rehabplan.settings import settings_from_dict
 
 pytestmark = pytest.mark.slow  # every test here runs a design
@@ -226,4 +227,11 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     rate = search["rate_certificate"]  # recorded whether or not this coarse design passes it
     assert rate["rate_hz"] == 2000.0 and rate["passed"] == (rate["failed"] == [])
     # a fixed search grid is recorded as chosen without probes
-    assert search["search_grid"] == {"samples": 32, "probes": 0, "tried": []}
+    assert search["search_grid"] == {
+        "samples": 32,
+        "probes": 0,
+        "draws": 0,
+        "E_floor_N_s": None,
+        "safety": SAFETY,
+        "tried": [],
+    }

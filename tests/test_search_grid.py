@@ -12,7 +12,7 @@ from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Context, Evaluation, evaluate_plans
 from rehabplan.exercise.plan import plan_space
 from rehabplan.model.leg import build_model
-from rehabplan.search_grid import LADDER, choose_search_grid
+from rehabplan.search_grid import LADDER, PROBES, SAFETY, E_errors, choose_search_grid
 from rehabplan.settings import Settings, settings_from_dict
 
 
@@ -32,7 +32,7 @@ def _on_grid(settings: Settings, samples: int) -> Settings:
 def test_a_fixed_search_grid_is_kept_without_probing() -> None:
     settings = settings_from_dict({"exercise": {"search_samples_per_cycle": 40}})
     choice = choose_search_grid(build_model(rp.Patient(1.75, 70.0)), settings)
-    assert (choice.samples, choice.probes, choice.tried) == (40, 0, ())
+    assert (choice.samples, choice.probes, choice.draws, choice.tried) == (40, 0, 0, ())
 
 
 def test_the_search_grid_setting_takes_auto_or_a_sample_count() -> None:
@@ -51,49 +51,56 @@ def judged():
     choice = choose_search_grid(model, settings)
     dense = settings.exercise.samples_per_cycle
     tolerance = settings.exercise.search_grid_tolerance
-    assert choice.probes >= 1 and choice.samples <= dense
-    assert [t["samples"] for t in choice.tried] == [n for n in LADDER if n <= choice.samples]
-    *rejected, chosen = choice.tried
-    assert chosen["samples"] == choice.samples and chosen["E_error"] <= tolerance
-    assert chosen["shear_error_N"] <= settings.robot.shear_margin_N
-    for grid in rejected:  # every coarser grid failed one of the two tests
-        assert (
-            grid["E_error"] is None
-            or grid["E_error"] > tolerance
-            or grid["shear_error_N"] > settings.robot.shear_margin_N
+    assert choice.probes == PROBES and choice.samples <= dense
+    below = sorted((n for n in LADDER if n < dense), reverse=True)
+    assert [t["samples"] for t in choice.tried] == below[: len(choice.tried)]
+    reserve = settings.robot.shear_margin_N + settings.robot.online_margin_N
+    for grid in choice.tried:  # every grid from the finest down to the chosen one passed
+        passed = (
+            grid["wrongly_rejected"] == 0
+            and grid["E_error"] is not None
+            and SAFETY * grid["E_error"] <= tolerance
+            and grid["shear_error_N"] <= reserve
         )
+        assert passed == (grid["samples"] >= choice.samples)
     space = plan_space(model, settings)
     rng = np.random.default_rng(7)
     X = space.lower + (space.upper - space.lower) * rng.random((300, space.lower.size))
     reference = _feasible(space.plans(X), model, settings)
     rows = [i for i, e in enumerate(reference) if e is not None]
-    assert len(rows) >= 3  # measured: 8 of the 300
+    assert len(rows) >= 3  # measured: 12 of the 300
     coarse = _feasible(space.plans(X[rows]), model, _on_grid(settings, choice.samples))
     both = _on_grid(settings, math.lcm(choice.samples, dense))
-    return rows, coarse, reference, tolerance, lambda r: _feasible(space.plans(X[r]), model, both)
+    return (
+        choice,
+        rows,
+        coarse,
+        reference,
+        tolerance,
+        lambda r: _feasible(space.plans(X[r]), model, both),
+    )
 
 
 @pytest.mark.slow
 def test_the_chosen_grid_rejects_only_plans_that_break_a_limit(judged) -> None:
     # a plan only the chosen grid rejects breaks a limit at a phase the program grid does not
-    # sample: on the grid holding both grids' phases it is infeasible too (measured: 1 of 8)
-    rows, coarse, _, _, on_both_grids = judged
+    # sample: on the grid holding both grids' phases it is infeasible too
+    _, rows, coarse, _, _, on_both_grids = judged
     rejected = [i for i, e in zip(rows, coarse, strict=True) if e is None]
     assert len(rejected) < len(rows) // 2
     assert not rejected or on_both_grids(rejected) == [None] * len(rejected)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="issue 13 is open: the grid's E tolerance (1 %) holds on its 100 probes but not out of "
-    "sample (measured: 4.3 % and 1.25 % on 2 of 7 independent feasible plans)",
-    strict=False,
-)
 def test_the_chosen_grid_keeps_its_E_tolerance_out_of_sample(judged) -> None:
-    rows, coarse, reference, tolerance, _ = judged
-    errors = [
-        abs(e.indices.E - reference[i].indices.E) / abs(reference[i].indices.E)
-        for i, e in zip(rows, coarse, strict=True)
-        if e is not None
-    ]
-    assert max(errors) <= tolerance, errors
+    # plans the grid was not chosen from: E within the tolerance of the program grid's, relative
+    # to max(|E|, the floor the probes set); the probes' own largest error times SAFETY bounds it
+    choice, rows, coarse, reference, tolerance, _ = judged
+    pairs = [(e, reference[i]) for i, e in zip(rows, coarse, strict=True) if e is not None]
+    assert len(pairs) >= 3
+    errors = E_errors(
+        np.array([c.indices.E for c, _ in pairs]),
+        np.array([r.indices.E for _, r in pairs]),
+        choice.E_floor_N_s,
+    )
+    assert errors.max() <= tolerance, errors
