@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 import rehabplan as rp
+from rehabplan.designer import design_problem
 from rehabplan.errors import ConfigError
 from rehabplan.evaluation import Context, Evaluation, evaluate_plans
 from rehabplan.exercise.plan import plan_space
 from rehabplan.model.leg import build_model
+from rehabplan.search import CMAES, MaxEvaluations, search
 from rehabplan.search_grid import LADDER, PROBES, SAFETY, E_errors, choose_search_grid
 from rehabplan.settings import Settings, settings_from_dict
 
@@ -45,10 +47,16 @@ def test_the_search_grid_setting_takes_auto_or_a_sample_count() -> None:
 
 
 @pytest.fixture(scope="module")
-def judged():
-    """The chosen grid and its verdicts on 300 random plans drawn independently of its probes."""
+def standard_choice():
+    """The standard adult's model, the default settings and the grid chosen for them."""
     model, settings = build_model(rp.Patient(1.75, 70.0)), Settings()
-    choice = choose_search_grid(model, settings)
+    return model, settings, choose_search_grid(model, settings)
+
+
+@pytest.fixture(scope="module")
+def judged(standard_choice):
+    """The chosen grid and its verdicts on 300 random plans drawn independently of its probes."""
+    model, settings, choice = standard_choice
     dense = settings.exercise.samples_per_cycle
     tolerance = settings.exercise.search_grid_tolerance
     assert choice.probes == PROBES and choice.samples <= dense
@@ -104,3 +112,25 @@ def test_the_chosen_grid_keeps_its_E_tolerance_out_of_sample(judged) -> None:
         choice.E_floor_N_s,
     )
     assert errors.max() <= tolerance, errors
+
+
+@pytest.mark.slow
+def test_the_chosen_grid_keeps_its_E_tolerance_on_a_searchs_finalists(standard_choice) -> None:
+    # the best plans a short CMA-ES search finds on the chosen grid: their E there against
+    # their E on the program's grid (good plans: above the floor, so plainly relative)
+    model, settings, choice = standard_choice
+    problem = design_problem(model, settings, seed=0, search_samples=choice.samples)
+    search(
+        problem,
+        CMAES(initial_samples=100),
+        seed=0,
+        termination=MaxEvaluations(400),
+    )
+    finalists = problem.finalists
+    assert len(finalists.x) >= 3
+    dense = evaluate_plans(problem.space.plans(finalists.x), model, settings)
+    assert all(isinstance(e, Evaluation) and e.feasible for e in dense)
+    energies = np.array([e.indices.E for e in dense])
+    assert energies.min() > choice.E_floor_N_s
+    errors = E_errors(np.array(finalists.coarse_fitness), energies, choice.E_floor_N_s)
+    assert errors.max() <= settings.exercise.search_grid_tolerance, errors

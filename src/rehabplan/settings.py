@@ -64,8 +64,9 @@ class ExerciseSettings(Record):
     ``"auto"`` chooses the coarsest grid that judges probe plans as the program's grid does
     (:mod:`rehabplan.search_grid`)."""
     search_grid_tolerance: Finite = Field(0.01, gt=0.0, lt=1.0)
-    """With ``search_samples_per_cycle = "auto"``: largest relative E error of a probe plan on
-    the search grid against the program's grid."""
+    """With ``search_samples_per_cycle = "auto"``: bound on :data:`~rehabplan.search_grid.SAFETY`
+    times the largest relative E error of a probe plan on the search grid against the program's
+    grid (relative to ``max(|E|, half the best probe's E)``)."""
     session_s: Finite = Field(60.0, gt=0.0, le=3600.0)
     """Fixed session length (s) over which the indices are accumulated."""
     target_muscles: tuple[str, ...] = Field(QUADRICEPS, min_length=1)
