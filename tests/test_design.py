@@ -161,7 +161,7 @@ def test_paper_settings_design_for_the_standard_adult(tmp_path: Path) -> None:
 
 
 def test_search_evidence_lists_improvements_and_each_restarts_best() -> None:
-    from rehabplan.designer import search_evidence
+    from rehabplan.design_evidence import search_evidence
     from rehabplan.search import GenerationRecord, SearchResult
 
     rows = [(0, 5.0, 0.3), (0, 10.0, 0.0), (0, 8.0, 0.0), (1, 9.0, 0.0), (1, 12.0, 0.0), (2, 1, 1)]
@@ -186,7 +186,7 @@ def test_search_evidence_lists_improvements_and_each_restarts_best() -> None:
 
 
 def test_convergence_needs_a_small_polish_gain_and_a_restart_that_did_not_help() -> None:
-    from rehabplan.designer import convergence
+    from rehabplan.design_evidence import convergence
 
     def evidence(polished: float, bests: list) -> dict:
         runs = [{"restart": i, "best_E": b, "generations": 3} for i, b in enumerate(bests)]

@@ -79,7 +79,7 @@ class Program:
     conventional: Evaluation
     search: SearchResult
     evidence: dict[str, Any] = field(default_factory=dict)
-    """How the search converged (:func:`rehabplan.designer.search_evidence`), in ``program.json``."""
+    """How the search converged (:func:`rehabplan.design_evidence.search_evidence`), in ``program.json``."""
 
     @classmethod
     def create(

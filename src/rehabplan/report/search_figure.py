@@ -1,6 +1,6 @@
 """The search's convergence figure: best E against evaluations, and the finalists on both grids.
 
-Drawn from ``program.evidence`` (what ``program.json`` records, :func:`rehabplan.designer.
+Drawn from ``program.evidence`` (what ``program.json`` records, :func:`rehabplan.design_evidence.
 search_evidence`), so a program read back from its folder gives the same figure; the
 per-generation history, when the program still holds it, is drawn behind.
 """

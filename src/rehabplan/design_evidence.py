@@ -1,0 +1,104 @@
+"""What ``program.json`` records of how a search converged, and the stopping rule's verdict.
+
+:func:`search_evidence` reads a :class:`~rehabplan.search.SearchResult` (the last improvements
+of the best feasible E, each run's best, the finalists on both grids); :func:`convergence`
+says whether the polish and the last restart each improved E by less than
+:data:`CONVERGED_GAIN`.  :func:`rehabplan.designer.design` writes both into the program's
+evidence.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rehabplan.search import SearchResult
+
+CONVERGED_GAIN = 1e-3
+"""Relative gain in E below which the polish and one more restart count as no improvement."""
+
+
+def convergence(evidence: dict) -> dict[str, object]:
+    """The stopping rule's verdict: converged when the polish and the last restart each
+    improved the best E by less than :data:`CONVERGED_GAIN` (relative).
+
+    Parameters
+    ----------
+    evidence : dict
+        :func:`search_evidence` with its ``polish`` record.
+
+    Returns
+    -------
+    dict
+        ``polish_gain`` and ``last_restart_gain`` (relative; the latter ``None`` with fewer than
+        two runs that found a feasible plan) and ``converged``.
+    """
+    polished = evidence["polish"]
+    polish_gain = (polished["E_polished"] - polished["E_unpolished"]) / abs(
+        polished["E_unpolished"]
+    )
+    bests = [r["best_E"] for r in evidence["restarts"] if r["best_E"] is not None]
+    restart_gain = None
+    if len(bests) >= 2:
+        before = max(bests[:-1])
+        restart_gain = (bests[-1] - before) / abs(before)
+    return {
+        "polish_gain": polish_gain,
+        "last_restart_gain": restart_gain,
+        "converged": bool(
+            polish_gain < CONVERGED_GAIN
+            and restart_gain is not None
+            and restart_gain < CONVERGED_GAIN
+        ),
+    }
+
+
+LAST_IMPROVEMENTS = 10
+"""Improvements of the best feasible E kept in ``program.json`` as convergence evidence."""
+
+
+def search_evidence(result: SearchResult, finalists: list[dict[str, object]]) -> dict[str, object]:
+    """What ``program.json`` records of how the search converged.
+
+    Parameters
+    ----------
+    result : SearchResult
+    finalists : list of dict
+        Each finalist's E on the search grid and on the dense grid (as :func:`rehabplan.designer.design` finds them).
+
+    Returns
+    -------
+    dict
+        ``best_E``: the search's best (N·s; plans good enough to be finalists are scored on
+        the program's grid); ``improvements``: the last :data:`LAST_IMPROVEMENTS`
+        generations at which the best feasible E rose (generation, evaluations so far, restart,
+        E); ``restarts``: each run's best feasible E (``None`` if it found none) and its
+        generations; ``finalists``: E on both grids and dense feasibility.
+    """
+    improvements: list[dict[str, object]] = []
+    runs: dict[int, dict[str, Any]] = {}
+    best = -np.inf
+    for record in result.history:
+        run = runs.setdefault(record.restart, {"restart": record.restart, "best_E": None})
+        run["generations"] = int(run.get("generations", 0)) + 1
+        if not record.feasible:
+            continue
+        if run["best_E"] is None or record.best_fitness > run["best_E"]:
+            run["best_E"] = record.best_fitness
+        if record.best_fitness > best:
+            best = record.best_fitness
+            improvements.append(
+                {
+                    "generation": record.generation,
+                    "evaluations": record.evaluations,
+                    "restart": record.restart,
+                    "E": record.best_fitness,
+                }
+            )
+    return {
+        "best_E": result.fitness,
+        "improvements": improvements[-LAST_IMPROVEMENTS:],
+        "restarts": [runs[k] for k in sorted(runs)],
+        "finalists": finalists,
+    }
