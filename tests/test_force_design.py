@@ -389,7 +389,7 @@ def test_no_admissible_force_is_reported_failed_and_not_clipped(paper) -> None:
     )
     assert np.all(d.method == Method.FAILED) and not d.feasible.any()
     assert np.all(d.shear_margin_N < -1.0)
-    assert np.all(np.linalg.norm(d.f_ext, axis=1) <= cap)
+    assert np.all(np.linalg.norm(d.f_ext, axis=1) <= cap * (1.0 + 1e-12))  # f0's rounding
     knee = sub.knee_load(d.muscles.forces, d.f_ext)  # the shear reported is the real one
     np.testing.assert_allclose(d.knee.shear_magnitude_N, knee.shear_magnitude_N, rtol=0, atol=1e-9)
     np.testing.assert_allclose(
