@@ -150,7 +150,7 @@ def _probes(model: LegModel, settings: Settings) -> tuple[np.ndarray, list[Evalu
         X = space.lower + (space.upper - space.lower) * rng.random((BATCH, space.lower.size))
         draws += BATCH
         for x, e in zip(X, _physics(space.plans(X), model, settings), strict=True):
-            if _feasible(e) and len(kept) < PROBES:
+            if e is not None and e.feasible and len(kept) < PROBES:
                 kept.append(x)
                 dense.append(e)
     return np.array(kept), dense, draws
@@ -191,7 +191,7 @@ def choose_search_grid(model: LegModel, settings: Settings) -> GridChoice:
         ok = np.array([_feasible(e) for e in judged])
         both = on_grid(settings, math.lcm(samples, dense_samples))
         wrong = sum(_feasible(e) for e in _physics(space.plans(X[~ok]), model, both))
-        coarse = [e for e in judged if _feasible(e)]
+        coarse = [e for e in judged if e is not None and e.feasible]
         e_error = (
             float(np.max(E_errors(np.array([e.indices.E for e in coarse]), energies[ok], floor)))
             if coarse
@@ -210,6 +210,7 @@ def choose_search_grid(model: LegModel, settings: Settings) -> GridChoice:
             wrong == 0
             and e_error is not None
             and SAFETY * e_error <= tolerance
+            and s_error is not None
             and s_error <= settings.robot.shear_margin_N + settings.robot.online_margin_N
         )
         if not passes:
