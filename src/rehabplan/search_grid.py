@@ -15,9 +15,10 @@ finest first.  A grid passes when
 - :data:`SAFETY` times the largest E error of a probe feasible on both grids is within
   ``exercise.search_grid_tolerance`` (default 1 %), the error being relative to
   ``max(|E|, FLOOR_SHARE * best E)`` (the best probe's E, :attr:`GridChoice.E_floor_N_s`);
-- every probe's knee-shear margin is within ``robot.shear_margin_N`` of its margin on the
-  program's grid (a coarse grid can step over a shear peak; the force design keeps that margin
-  in reserve).
+- no probe's knee-shear margin is larger there than on the program's grid by more than the
+  reserve the force design keeps below the limit, ``robot.shear_margin_N +
+  robot.online_margin_N`` (a coarse grid can step over a shear peak the program's grid sees; one
+  that sees a peak the program's grid misses is right, not too coarse).
 
 The choice is the coarsest grid of the unbroken run of passing grids below the program's (the
 errors are not monotone in the sample count: the robot-force design of a hard frame depends on
@@ -77,9 +78,10 @@ class GridChoice:
         (N·s); ``None`` without probes.
     tried : tuple of dict
         Per grid tried, finest first: ``samples``, ``E_error`` (largest relative E error of a
-        probe feasible on both grids, ``None`` if none is), ``shear_error_N`` (largest
-        knee-shear margin error, N) and ``wrongly_rejected`` (probes rejected there that keep
-        every limit on the grid holding both grids' phases).
+        probe feasible on both grids, ``None`` if none is), ``shear_error_N`` (largest amount
+        by which a probe's knee-shear margin there exceeds its margin on the program's grid, N;
+        negative if the grid sees more shear on every probe) and ``wrongly_rejected`` (probes
+        rejected there that keep every limit on the grid holding both grids' phases).
     """
 
     samples: int
