@@ -581,6 +581,7 @@ def solve_frame(
     tol,
     max_iter,
     stall,
+    retry_iter,
     params,
     scale_floor,
     rounding_factor,
@@ -588,7 +589,14 @@ def solve_frame(
 ):
     """One frame, for the online loop: torques ``target`` (n,) in physical units and group
     data as in :func:`newton` (one frame), warm-started from the multipliers ``lam`` (n,) (any
-    non-finite entry: cold start from the surrogate; a warm start that stalls is retried cold).
+    non-finite entry: cold start from the surrogate).
+
+    A frame that stalls (no halving of its residual in ``stall`` iterations) or exhausts
+    ``max_iter`` is not handed to a slower solver: it gets up to ``retry_iter`` more Newton
+    iterations without the stall test, from the cold start if it had been warm-started (a warm
+    start that stalls is usually on the wrong active set), else from where it stopped.  A group
+    creeping off at the square-root kink of its response converges linearly there, in tens of
+    iterations of a few microseconds each.
 
     The frame is scaled by its torque scale (as :func:`scaled_problem` does) and solved by the
     same Newton ascent, certifying unreachable torques.  The excitations go to ``a_out`` (G,).
@@ -630,14 +638,15 @@ def solve_frame(
         False, tol, max_iter, True, stall, params, a_out, work_n, work_g, gram,
         outer,
     )  # fmt: skip
-    if status == OPEN and warm:
-        _initial_frame(
-            scaled_gen, scaled_target, quad, lin, const, lower, upper, params, multipliers,
-            work_n, work_g, gram,
-        )  # fmt: skip
+    if status == OPEN:
+        if warm:
+            _initial_frame(
+                scaled_gen, scaled_target, quad, lin, const, lower, upper, params, multipliers,
+                work_n, work_g, gram,
+            )  # fmt: skip
         more, status = _newton_frame(
             scaled_gen, scaled_target, quad, lin, const, lower, upper, rounding, multipliers,
-            0.0, False, tol, max_iter, True, stall, params, a_out, work_n, work_g, gram,
+            0.0, False, tol, retry_iter, True, -1, params, a_out, work_n, work_g, gram,
             outer,
         )  # fmt: skip
         iterations += more

@@ -31,6 +31,9 @@ class SolverTolerances:
     stall : int
         First pass: a frame whose residual has not halved in this many iterations stops there
         and goes to the hard-frame path.
+    frame_retry_iter : int
+        Single-frame solve (the online loop): Newton iterations, without the stall test, of
+        the retry of a frame whose first pass stalled or ran out of ``max_iter``.
     lm_factor : float
         Levenberg-Marquardt regularisation ``lm_factor min(1, |g|) |g|`` of the dual Newton
         system (``g`` the torque residual); vanishes quadratically at the solution.
@@ -98,6 +101,7 @@ class SolverTolerances:
     tol: float = 1e-12
     max_iter: int = 30
     stall: int = 8
+    frame_retry_iter: int = 200
     lm_factor: float = 1e-2
     damping_floor: float = 1e-10
     curvature: float = 0.1

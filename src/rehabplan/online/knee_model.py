@@ -297,7 +297,7 @@ class KneeShearModel:
         a = np.empty(groups)
         lam, _, status = kernel.solve_frame(
             p.b, target, p.quad, p.lin, p.const, p.lower, p.upper, lam, TOLERANCES.tol,
-            TOLERANCES.max_iter, TOLERANCES.stall, _PARAMETERS, TOLERANCES.scale_floor,
+            TOLERANCES.max_iter, TOLERANCES.stall, TOLERANCES.frame_retry_iter, _PARAMETERS, TOLERANCES.scale_floor,
             TOLERANCES.rounding, a,
         )  # fmt: skip
         if status == kernel.UNREACHABLE:
