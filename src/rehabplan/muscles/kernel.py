@@ -437,6 +437,18 @@ def _newton_frame(
 
 
 @_compiled
+def _workspace(n, groups):
+    """Scratch space of :func:`_newton_frame` for frames of ``n`` DOF and ``groups`` groups:
+    ``work_n`` (4, n), ``work_g`` (6, G), ``gram`` (n, n), ``outer`` (G + 1, n (n+1) / 2)."""
+    return (
+        np.empty((4, n)),
+        np.empty((6, groups)),
+        np.empty((n, n)),
+        np.empty((groups + 1, n * (n + 1) // 2)),
+    )
+
+
+@_compiled
 def newton(
     gen,
     target,
@@ -497,10 +509,7 @@ def newton(
     multipliers = lam.copy()
     iterations = np.zeros(k, np.int64)
     status = np.full(k, OPEN, np.int8)
-    work_n = np.empty((4, n))
-    work_g = np.empty((6, groups))
-    gram = np.empty((n, n))
-    outer = np.empty((groups + 1, n * (n + 1) // 2))
+    work_n, work_g, gram, outer = _workspace(n, groups)
     for f in range(k):
         it, st = _newton_frame(
             gen[f], target[f], quad[f], lin[f], const[f], lower[f], upper[f], rounding[f],
@@ -557,15 +566,33 @@ def initial_multipliers(gen, target, quad, lin, const, lower, upper, params):
     """Starting multipliers (k, n) of every frame (see :func:`_initial_frame`)."""
     k, n, groups = gen.shape
     out = np.zeros((k, n))
-    work_n = np.empty((4, n))
-    work_g = np.empty((6, groups))
-    gram = np.empty((n, n))
+    work_n, work_g, gram, _ = _workspace(n, groups)
     for f in range(k):
         _initial_frame(
             gen[f], target[f], quad[f], lin[f], const[f], lower[f], upper[f], params, out[f],
             work_n, work_g, gram,
         )  # fmt: skip
     return out
+
+
+@_compiled
+def _torque_scale(gen, largest_rest, scale_floor, rounding_factor):
+    """Torque scale of one frame (N*m): its largest torque left after the lower bounds
+    ``largest_rest``, at least ``scale_floor`` of the largest torque a group can add (``gen``
+    (n, G), unscaled), 1 if both vanish; and the rounding floor of its scaled residual."""
+    n, groups = gen.shape
+    largest_gen = 0.0
+    largest_row = 0.0
+    for i in range(n):
+        row = 0.0
+        for g in range(groups):
+            row += abs(gen[i, g])
+            largest_gen = max(largest_gen, abs(gen[i, g]))
+        largest_row = max(largest_row, row)
+    scale = max(largest_rest, scale_floor * largest_gen)
+    if not scale > 0.0:
+        scale = 1.0
+    return scale, rounding_factor * largest_row / scale
 
 
 @_compiled
@@ -604,25 +631,12 @@ def solve_frame(
     """
     n, groups = gen.shape
     largest_rest = 0.0
-    largest_gen = 0.0
-    largest_row = 0.0
     for i in range(n):
         largest_rest = max(largest_rest, abs(target[i]))
-        row = 0.0
-        for g in range(groups):
-            row += abs(gen[i, g])
-            largest_gen = max(largest_gen, abs(gen[i, g]))
-        largest_row = max(largest_row, row)
-    scale = max(largest_rest, scale_floor * largest_gen)
-    if not scale > 0.0:
-        scale = 1.0
+    scale, rounding = _torque_scale(gen, largest_rest, scale_floor, rounding_factor)
     scaled_gen = gen / scale
     scaled_target = target / scale
-    rounding = rounding_factor * largest_row / scale
-    work_n = np.empty((4, n))
-    work_g = np.empty((6, groups))
-    gram = np.empty((n, n))
-    outer = np.empty((groups + 1, n * (n + 1) // 2))
+    work_n, work_g, gram, outer = _workspace(n, groups)
     multipliers = np.empty(n)
     warm = True
     for i in range(n):
@@ -709,17 +723,7 @@ def scaled_problem(arms, tau, area, f_min, f_max, index, n_groups, scale_floor, 
                 s -= arms[f, i, j] * f_min[f, j]
             target[f, i] = s
             largest_rest = max(largest_rest, abs(s))
-        largest_gen = 0.0
-        largest_row = 0.0
-        for i in range(n):
-            row = 0.0
-            for g in range(n_groups):
-                row += abs(gen[f, i, g])
-                largest_gen = max(largest_gen, abs(gen[f, i, g]))
-            largest_row = max(largest_row, row)
-        scale = max(largest_rest, scale_floor * largest_gen)
-        if not scale > 0.0:
-            scale = 1.0
+        scale, rounding[f] = _torque_scale(gen[f], largest_rest, scale_floor, rounding_factor)
         cost = 0.0
         for g in range(n_groups):
             cost += quad[f, g] + lin[f, g] + const[f, g]
@@ -728,7 +732,6 @@ def scaled_problem(arms, tau, area, f_min, f_max, index, n_groups, scale_floor, 
             cost = 1.0
         torque_scale[f] = scale
         cost_scale[f] = cost
-        rounding[f] = rounding_factor * largest_row / scale
         for i in range(n):
             target[f, i] /= scale
             for g in range(n_groups):
