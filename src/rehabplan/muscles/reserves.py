@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from rehabplan.muscles.recruitment import raise_lower_bounds
+
 __all__ = ["RESERVE_AREA_M2_PER_N_M", "Reserves"]
 
 FloatArray = NDArray[np.float64]
@@ -78,10 +80,19 @@ class Reserves:
         f_max: FloatArray,
         pcsa: FloatArray,
         groups: NDArray[np.integer] | None,
+        *,
+        floors: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.intp] | None]:
-        """Append the reserves to N frames of moment arms (N, n_dof, M), bounds (N, M), PCSA
-        (M,) and groups (M,) or None; returns them with M + count actuators (groups stay None
-        when ungrouped)."""
+        """The static-optimisation problem of N frames with the reserves: moment arms
+        (N, n_dof, M) (m), bounds (N, M) (N), PCSA (M,) (m²) and groups (M,) or None, returned
+        with M + count actuators (groups stay None when ungrouped).
+
+        ``floors`` (M,), the recruitment model's activation floors (or None, the paper's
+        criterion), raise the muscles' lower bounds first
+        (:func:`~rehabplan.muscles.recruitment.raise_lower_bounds`): every solve and its
+        sensitivity see the same bounds.
+        """
+        f_min = raise_lower_bounds(f_min, f_max, floors)
         n, _, m = arms.shape
         if not self.count:
             return arms, f_min, f_max, pcsa, None if groups is None else np.asarray(groups)

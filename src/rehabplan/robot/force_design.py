@@ -39,7 +39,6 @@ import numpy as np
 from rehabplan.errors import ConfigError
 from rehabplan.model.leg import KneeLoad, MotionAnalysis
 from rehabplan.muscles import ForceDistribution, distribute_forces
-from rehabplan.muscles.recruitment import raise_lower_bounds
 from rehabplan.muscles.reserves import Reserves
 
 
@@ -86,6 +85,22 @@ class MuscleModel:
     def reserves(self, n_dof: int) -> Reserves:
         """The reserve actuators of an ``n_dof``-DOF model."""
         return Reserves(self.reserve_dofs, self.reserve_max_N_m, n_dof)
+
+    def problem(
+        self, analysis: MotionAnalysis
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Moment arms (N, 7, A) (m), force bounds (N, A) (N), PCSA (A,) (m²) and groups of
+        ``analysis``'s frames with the reserves appended and the activation floors applied
+        (:meth:`~rehabplan.muscles.reserves.Reserves.extend`): what the solve and its
+        sensitivity both take."""
+        return self.reserves(analysis.moment_arms.shape[1]).extend(
+            analysis.moment_arms,
+            analysis.f_min,
+            analysis.f_max,
+            self.pcsa,
+            self.groups,
+            floors=self.min_activation,
+        )
 
 
 @dataclass(frozen=True)
@@ -206,10 +221,7 @@ def solve_muscles(
     :func:`~rehabplan.muscles.distribute_forces`)."""
     n, n_dof, m = analysis.moment_arms.shape
     reserves = muscles.reserves(n_dof)
-    f_min = raise_lower_bounds(analysis.f_min, analysis.f_max, muscles.min_activation)
-    arms, f_min, f_max, pcsa, groups = reserves.extend(
-        analysis.moment_arms, f_min, analysis.f_max, muscles.pcsa, muscles.groups
-    )
+    arms, f_min, f_max, pcsa, groups = muscles.problem(analysis)
     dist: ForceDistribution = distribute_forces(
         arms,
         analysis.muscle_torques(f_ext),
@@ -373,9 +385,7 @@ def shear_jacobian(
     set does not change (no group at the edge of switching), and free of probe solves.
     """
     n, n_dof, m = analysis.moment_arms.shape
-    arms, f_min, f_max, pcsa, groups = muscles.reserves(n_dof).extend(
-        analysis.moment_arms, analysis.f_min, analysis.f_max, muscles.pcsa, muscles.groups
-    )
+    arms, f_min, f_max, pcsa, groups = muscles.problem(analysis)
     index = np.arange(arms.shape[2]) if groups is None else np.asarray(groups)
     indicator = (index[:, None] == np.arange(int(index.max()) + 1)[None, :]).astype(float)
     span = f_max - f_min
