@@ -8,9 +8,10 @@ slope's root, converged frames frozen and dropped), from its own cold start.  Th
 benchmarks compare the kernel with it; it is not a runtime path.
 
 What follows the first pass is not repeated here: argument checking, the hard-frame path
-(penalty continuation, faces of the reachable set) and the last resort are the package's own
-(:func:`rehabplan.muscles.distribution._settle`), so that this module holds only what is
-implemented differently.  The independent checks of the whole solver are SciPy SLSQP (the
+(penalty continuation, faces of the reachable set), the last resort and the forces from the
+excitations are the package's own, run by
+:func:`rehabplan.muscles.distribution.distribute_forces_with` with this module's set-up and
+first pass, so that this module holds only what is implemented differently.  The independent checks of the whole solver are SciPy SLSQP (the
 optimum) and BVLS (the feasibility verdict) in ``tests/test_distribution.py`` and
 ``benchmarks/bench_distribution.py``.
 """
@@ -18,11 +19,10 @@ optimum) and BVLS (the feasibility verdict) in ``tests/test_distribution.py`` an
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from rehabplan.muscles import distribution, kernel
 from rehabplan.muscles.distribution import (
-    ForceDistribution,
     _certificate,
     _marginal,
     _Outcome,
@@ -33,15 +33,12 @@ from rehabplan.muscles.distribution import (
     _Result,
 )
 
-__all__ = ["DEFAULT_TOL", "distribute_forces"]
+__all__ = ["distribute_forces"]
 
 FloatArray = NDArray[np.float64]
 IndexArray = NDArray[np.intp]
 
-#: Default convergence tolerance (relative to the frame's torque scale), as the package's.
-DEFAULT_TOL = 1e-12
 # The pre-kernel solver's own tuning of the first pass.
-_MAX_ITER = 30
 _STALL = 8
 _SMALL_BATCH = 64
 _LM_FACTOR = 1e-2
@@ -427,47 +424,14 @@ def _first_pass(
     return result
 
 
-def distribute_forces(
-    moment_arms: ArrayLike,
-    torques: ArrayLike,
-    pcsa: ArrayLike,
-    f_min: ArrayLike,
-    f_max: ArrayLike,
-    *,
-    groups: ArrayLike | None = None,
-    tol: float = DEFAULT_TOL,
-    max_iter: int = _MAX_ITER,
-    initial_multipliers: ArrayLike | None = None,
-    trajectory: bool = False,
-    least_squares: bool = True,
-) -> ForceDistribution:
-    """:func:`rehabplan.muscles.distribute_forces` (same arguments, checks and result) with
-    the NumPy set-up and first pass of this module in place of the compiled kernel."""
-    distribution._check_solver_settings(tol, max_iter)
-    arms, tau, area, lower, upper, index = distribution._validated(
-        moment_arms, torques, pcsa, f_min, f_max, groups
-    )
-    indicator = None if index is None else _indicator(index)
-    problem, torque_scale, cost_scale = _scaled_problem(arms, tau, area, lower, upper, indicator)
-    start = distribution._start_multipliers(
-        initial_multipliers, *tau.shape, torque_scale, cost_scale
-    )
-    if trajectory:
-        unit = cost_scale / torque_scale
-        solution = distribution._solve_trajectory(
-            problem, start, tol, max_iter, unit, least_squares, _first_pass
-        )
-    else:
-        solution = distribution._solve(problem, start, tol, max_iter, least_squares, _first_pass)
-    a = solution.excitation
-    span = upper - lower
-    forces = np.minimum(lower + (a if index is None else a[:, index]) * span, upper)
-    return ForceDistribution(
-        forces=forces,
-        residual_torque=tau - np.einsum("nik,nk->ni", arms, forces),
-        feasible=solution.feasible,
-        objective=((forces / area) ** 3).sum(axis=1),
-        iterations=solution.iterations,
-        multipliers=solution.lam * (cost_scale / torque_scale)[:, None],
-        excitation=a,
-    )
+def _set_up(*problem: FloatArray) -> tuple[_Problem, FloatArray, FloatArray]:
+    """:func:`_scaled_problem` called as the package's set-up is (arms, torques, PCSA, bounds,
+    group index; ungrouped: no indicator)."""
+    *arrays, index = problem
+    ungrouped = np.array_equal(index, np.arange(index.size))
+    return _scaled_problem(*arrays, None if ungrouped else _indicator(index))
+
+
+distribute_forces = distribution.distribute_forces_with(_set_up, _first_pass)
+""":func:`rehabplan.muscles.distribute_forces` (same arguments, checks and result) with the
+NumPy set-up and first pass of this module in place of the compiled kernel's."""

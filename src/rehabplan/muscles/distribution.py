@@ -58,6 +58,8 @@ NumPy (and SciPy) around the same kernel; every tolerance and budget is a field 
 
 from __future__ import annotations
 
+import functools
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
@@ -69,7 +71,7 @@ from rehabplan.errors import ConfigError, ModelError
 from rehabplan.muscles import kernel
 from rehabplan.muscles.tolerances import TOLERANCES
 
-__all__ = ["ForceDistribution", "distribute_forces"]
+__all__ = ["ForceDistribution", "distribute_forces", "distribute_forces_with"]
 
 FloatArray = NDArray[np.float64]
 IndexArray = NDArray[np.intp]
@@ -1054,21 +1056,61 @@ def distribute_forces(
     Feasible frames meet the torque balance to ``tol`` times the torque scale, those settled by
     the hard-frame path or the last resort to ``10 tol`` and ``1e-9`` respectively.
     """
+    return _distribute(
+        _scaled_problem, _first_pass, moment_arms, torques, pcsa, f_min, f_max, groups, tol,
+        max_iter, initial_multipliers, trajectory, least_squares,
+    )  # fmt: skip
+
+
+SetUp = Callable[
+    [FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, IndexArray],
+    tuple[_Problem, FloatArray, FloatArray],
+]
+"""Builds the scaled problem from validated arms, torques, PCSA, bounds and group index, with
+its torque and cost scales (as :func:`_scaled_problem`)."""
+
+
+def distribute_forces_with(
+    set_up: SetUp, first_pass: FirstPass
+) -> Callable[..., ForceDistribution]:
+    """:func:`distribute_forces` (the same signature, checks and result) with its problem
+    set-up and first pass given: ``set_up`` builds the scaled problem (:data:`SetUp`),
+    ``first_pass`` (:data:`FirstPass`) solves what it can before the hard-frame path.
+    :func:`distribute_forces` runs the compiled kernel's; a test reference may put an
+    independent implementation of either in their place."""
+    signature = inspect.signature(distribute_forces)
+
+    @functools.wraps(distribute_forces)
+    def solve(*args: object, **kwargs: object) -> ForceDistribution:
+        bound = signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        return _distribute(set_up, first_pass, **bound.arguments)
+
+    return solve
+
+
+def _distribute(
+    set_up: SetUp, first_pass: FirstPass, moment_arms: ArrayLike, torques: ArrayLike,
+    pcsa: ArrayLike, f_min: ArrayLike, f_max: ArrayLike, groups: ArrayLike | None, tol: float,
+    max_iter: int, initial_multipliers: ArrayLike | None, trajectory: bool, least_squares: bool,
+) -> ForceDistribution:  # fmt: skip
+    """:func:`distribute_forces` with the set-up and first pass of
+    :func:`distribute_forces_with`."""
     _check_solver_settings(tol, max_iter)
     arms, tau, area, lower, upper, index = _validated(
         moment_arms, torques, pcsa, f_min, f_max, groups
     )
     index = np.arange(arms.shape[2]) if index is None else index
-    problem, torque_scale, cost_scale = _scaled_problem(arms, tau, area, lower, upper, index)
+    problem, torque_scale, cost_scale = set_up(arms, tau, area, lower, upper, index)
     start = _start_multipliers(
         initial_multipliers, tau.shape[0], tau.shape[1], torque_scale, cost_scale
     )
     if trajectory:
         solution = _solve_trajectory(
-            problem, start, tol, max_iter, cost_scale / torque_scale, least_squares
+            problem, start, tol, max_iter, cost_scale / torque_scale, least_squares, first_pass
         )
     else:
-        solution = _solve(problem, start, tol, max_iter, least_squares)
+        solution = _solve(problem, start, tol, max_iter, least_squares, first_pass)
     a = solution.excitation
     forces, residual, objective = kernel.forces_from_excitation(
         arms, tau, area, lower, upper, index, a
