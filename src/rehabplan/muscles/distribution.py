@@ -68,7 +68,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import lsq_linear, minimize
 
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.muscles import kernel
+from rehabplan.muscles import kernel, kernel_scaling
 from rehabplan.muscles.tolerances import TOLERANCES
 
 __all__ = ["ForceDistribution", "distribute_forces", "distribute_forces_with"]
@@ -240,8 +240,9 @@ def _scaled_problem(
     upper: FloatArray,
     index: IndexArray,
 ) -> tuple[_Problem, FloatArray, FloatArray]:
-    """Build the scaled excitation problem (:func:`rehabplan.muscles.kernel.scaled_problem`);
-    return it with the torque and cost scales (k,).
+    """Build the scaled excitation problem
+    (:func:`rehabplan.muscles.kernel_scaling.scaled_problem`); return it with the torque and
+    cost scales (k,).
 
     The torque scale (N*m) is the largest torque left after ``f_min``, but at least
     ``scale_floor`` of the largest torque a group can add (so a frame asking for no torque
@@ -249,7 +250,7 @@ def _scaled_problem(
     marginal group cost at full excitation.
     """
     gen, target, quad, lin, const, low, high, rounding, torque_scale, cost_scale = (
-        kernel.scaled_problem(
+        kernel_scaling.scaled_problem(
             arms, tau, area, lower, upper, index, int(index.max()) + 1 if index.size else 0,
             TOLERANCES.scale_floor, TOLERANCES.rounding,
         )
@@ -1112,7 +1113,7 @@ def _distribute(
     else:
         solution = _solve(problem, start, tol, max_iter, least_squares, first_pass)
     a = solution.excitation
-    forces, residual, objective = kernel.forces_from_excitation(
+    forces, residual, objective = kernel_scaling.forces_from_excitation(
         arms, tau, area, lower, upper, index, a
     )
     return ForceDistribution(

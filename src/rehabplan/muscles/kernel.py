@@ -10,7 +10,10 @@ exact line search on the monotone slope of the dual, the primal finish near the 
 unreachability certificate and the stall test, optionally on the penalised dual ``g(lam) - mu
 |lam|^2 / 2``.  Frames are independent, so the loop over them needs no vectorisation, and a
 frame stops as soon as it has converged.  Compiled on first use and cached on disk
-(``cache=True``); ``nogil`` so that threads may share the work.
+(``cache=True``); ``nogil`` so that threads may share the work.  This module strings the steps
+together (:func:`newton` over frames, :func:`initial_multipliers`, and :func:`solve_frame`, one
+frame of the online loop); the pieces of a step are :mod:`rehabplan.muscles.kernel_step`, the
+conversion to and from the scaled form :mod:`rehabplan.muscles.kernel_scaling`.
 
 Cost: one Newton iteration is a few microseconds, spent in the group responses (a square root
 each), the dual Hessian and its Cholesky factor, and the line search's slope evaluations.  The
@@ -30,278 +33,26 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from rehabplan.muscles.kernel_scaling import frame_scale
+from rehabplan.muscles.kernel_step import (
+    certificate,
+    cholesky_solve,
+    compiled,
+    direction,
+    evaluate,
+    line_step,
+    outer_products,
+    weights,
+)
 
 __all__ = ["CONVERGED", "OPEN", "UNREACHABLE", "initial_multipliers", "newton"]
 
 #: Frame status: converged, certified unreachable, not converged.
 CONVERGED, UNREACHABLE, OPEN = 0, 1, 2
 
-_compiled = njit(cache=True, nogil=True, error_model="numpy")
 
-
-@_compiled
-def _response(quad, lin, const, lower, upper, drive):
-    """Minimiser over [lower, upper] of ``phi(a) - drive a`` for one group (closed form; the
-    root of ``quad a^2 + lin a + const = drive`` written without cancellation)."""
-    if drive <= const:  # below the group's threshold: the lower bound, no square root
-        return min(max(0.0, lower), upper)
-    excess = drive - const
-    root = math.sqrt(lin * lin + 4.0 * quad * excess) + lin + 1e-300
-    a = 2.0 * excess / root
-    return min(max(a, lower), upper)
-
-
-@_compiled
-def _transpose_product(gen, vector, out):
-    """``out = gen^T vector`` (G,), summed over the rows in order (row by row, so that the
-    loop over the contiguous groups vectorises)."""
-    n, groups = gen.shape
-    for g in range(groups):
-        out[g] = 0.0
-    for i in range(n):
-        v = vector[i]
-        for g in range(groups):
-            out[g] += v * gen[i, g]
-
-
-@_compiled
-def _evaluate(gen, target, quad, lin, const, lower, upper, lam, mu, drive, a, gradient):
-    """The (penalised) dual at ``lam``: drives, excitations and the torque residual less
-    ``mu lam``, written into ``drive``, ``a`` and ``gradient``; returns its largest entry."""
-    n, groups = gen.shape
-    _transpose_product(gen, lam, drive)
-    for g in range(groups):
-        a[g] = _response(quad[g], lin[g], const[g], lower[g], upper[g], drive[g])
-    norm = 0.0
-    for i in range(n):
-        s = target[i] - mu * lam[i]
-        for g in range(groups):
-            s -= gen[i, g] * a[g]
-        gradient[i] = s
-        norm = max(norm, abs(s))
-    return norm
-
-
-@_compiled
-def _cholesky_solve(matrix, rhs, out):
-    """Solve ``matrix x = rhs`` (symmetric positive definite, lower triangle read) into ``out``;
-    ``matrix`` is overwritten by its Cholesky factor.  A non-positive pivot gives NaN."""
-    n = rhs.shape[0]
-    for j in range(n):
-        pivot = matrix[j, j]
-        for m in range(j):
-            pivot -= matrix[j, m] * matrix[j, m]
-        root = math.sqrt(pivot) if pivot > 0.0 else math.nan
-        matrix[j, j] = root
-        for i in range(j + 1, n):
-            entry = matrix[i, j]
-            for m in range(j):
-                entry -= matrix[i, m] * matrix[j, m]
-            matrix[i, j] = entry / root
-    for i in range(n):
-        value = rhs[i]
-        for m in range(i):
-            value -= matrix[i, m] * out[m]
-        out[i] = value / matrix[i, i]
-    for i in range(n - 1, -1, -1):
-        value = out[i]
-        for m in range(i + 1, n):
-            value -= matrix[m, i] * out[m]
-        out[i] = value / matrix[i, i]
-
-
-@_compiled
-def _weights(quad, lin, lower, upper, a, weight, floor):
-    """``da_g / dc_g``: ``1 / phi_g''(a_g)`` strictly inside the bounds, zero at a bound, with
-    the curvature taken at ``max(a_g, floor)``.
-
-    A group just switching on has ``phi_g'' -> lin_g``, zero for a group without passive
-    force, so its weight (the slope of its square-root response) is unbounded and the Newton
-    direction barely moves its drive: the ascent then creeps along the response in many short
-    steps.  The floor (:func:`_newton_frame` ties it to the residual, so that it vanishes at
-    the solution) bounds the weight far from the solution and leaves the final Newton steps
-    exact.
-    """
-    for g in range(a.shape[0]):
-        inside = lower[g] < a[g] < upper[g]
-        weight[g] = 1.0 / (2.0 * quad[g] * max(a[g], floor) + lin[g]) if inside else 0.0
-
-
-@_compiled
-def _outer_products(gen, outer):
-    """Every group's ``b_g b_g^T`` (lower triangle, row by row) into ``outer`` (G, n (n+1) / 2):
-    fixed for a frame, so each dual Hessian is a weighted sum of these rows."""
-    n, groups = gen.shape
-    for g in range(groups):
-        p = 0
-        for i in range(n):
-            for j in range(i + 1):
-                outer[g, p] = gen[i, g] * gen[j, g]
-                p += 1
-
-
-@_compiled
-def _direction(outer, weight, gradient, norm, mu, penalised, params, gram, packed, out):
-    """Regularised Newton direction: ``(sum_g w_g b_g b_g^T + shift I) d = gradient``.
-
-    The dual Hessian is summed over the free groups (``w_g > 0``) from their outer products
-    ``outer`` (:func:`_outer_products`) into ``packed`` (n (n+1) / 2,), one contiguous row at a
-    time, then unpacked into the lower triangle of ``gram`` (n, n) for the Cholesky solve.
-    """
-    lm_factor, damping_floor = params[0], params[1]
-    n = gradient.shape[0]
-    groups, size = outer.shape
-    for p in range(size):
-        packed[p] = 0.0
-    for g in range(groups):
-        w = weight[g]
-        if w == 0.0:
-            continue
-        for p in range(size):
-            packed[p] += w * outer[g, p]
-    p = 0
-    for i in range(n):
-        for j in range(i + 1):
-            gram[i, j] = packed[p]
-            p += 1
-    trace = 0.0
-    for i in range(n):
-        trace += gram[i, i]
-    if penalised:
-        shift = mu
-    else:
-        shift = lm_factor * norm * min(norm, 1.0) + damping_floor + 1e-12 * trace / n
-    for i in range(n):
-        gram[i, i] += shift
-    _cholesky_solve(gram, gradient, out)
-
-
-@_compiled
-def _slope_along(
-    gen, target, quad, lin, const, lower, upper, drive, change, offset, quadratic, s, a
-):
-    """Slope of the dual at ``lam + s d`` along ``d`` and its derivative, with the excitations
-    ``a`` there (``change = B^T d``, ``offset = d . target`` less the penalty's part)."""
-    value = offset - s * quadratic
-    derivative = -quadratic
-    for g in range(change.shape[0]):
-        ag = _response(quad[g], lin[g], const[g], lower[g], upper[g], drive[g] + s * change[g])
-        a[g] = ag
-        value -= change[g] * ag
-        if lower[g] < ag < upper[g]:
-            derivative -= change[g] * change[g] / (2.0 * quad[g] * ag + lin[g])
-    return value, derivative
-
-
-@_compiled
-def _line_step(
-    gen,
-    target,
-    quad,
-    lin,
-    const,
-    lower,
-    upper,
-    lam,
-    mu,
-    drive,
-    gradient,
-    d,
-    end,
-    trial_a,
-    change,
-    params,
-):
-    """Exact line search along ``d`` (where the full step is not good enough): the step whose
-    slope has fallen to ``curvature`` of the initial one (Newton's method on the monotone slope,
-    safeguarded by the bracket of known signs with Illinois regula falsi, capped at
-    ``max_step``).  ``end`` is the slope at the full step, ``trial_a`` its excitations."""
-    curvature, max_step, line_iter = params[2], params[3], int(params[4])
-    n, groups = gen.shape
-    slope = 0.0
-    offset = 0.0
-    quadratic = 0.0
-    for i in range(n):
-        slope += gradient[i] * d[i]
-        offset += d[i] * target[i]
-        offset -= mu * d[i] * lam[i]
-        quadratic += mu * d[i] * d[i]
-    _transpose_product(gen, d, change)
-    wanted = curvature * slope
-    if end > 0:
-        low, f_low, high, f_high = 1.0, end, math.inf, -math.inf
-    else:
-        low, f_low, high, f_high = 0.0, slope, 1.0, end
-    step = low
-    at, f_at = 1.0, end
-    df_at = -quadratic
-    for g in range(groups):
-        if lower[g] < trial_a[g] < upper[g]:
-            df_at -= change[g] * change[g] / (2.0 * quad[g] * trial_a[g] + lin[g])
-    side = 0.0
-    for _ in range(line_iter):
-        newton = at - f_at / df_at if df_at < 0 else at
-        bounded = math.isfinite(high)
-        width = high - low if bounded else 0.0
-        top = high - 1e-3 * width if bounded else math.inf
-        bottom = low + 1e-3 * width
-        if bottom < newton < top:
-            guess = newton
-        else:
-            secant = low + f_low * (high - low) / (f_low - f_high) if bounded else max_step
-            guess = min(max(secant, bottom), top)
-        guess = min(guess, max_step)
-        value, derivative = _slope_along(
-            gen, target, quad, lin, const, lower, upper, drive, change, offset, quadratic, guess,
-            trial_a,
-        )  # fmt: skip
-        at, f_at, df_at = guess, value, derivative
-        right = value > 0
-        good = abs(value) <= wanted
-        step = guess if (right or good) else low
-        if right:
-            low = guess
-            f_low = value
-            if side > 0:
-                f_high *= 0.5
-            side = 1.0
-        else:
-            high = guess
-            f_high = value
-            if side < 0:
-                f_low *= 0.5
-            side = -1.0
-        if good or (right and guess >= max_step):
-            break
-    return step
-
-
-@_compiled
-def _certificate(target, lower, upper, lam, drive, noise_factor):
-    """Lower bound on the distance from the target to the reachable set from ``lam`` (see
-    :func:`rehabplan.muscles.distribution` docs), less a bound on its rounding."""
-    support = 0.0
-    spread = 0.0
-    for g in range(drive.shape[0]):
-        support += lower[g] * drive[g] + (upper[g] - lower[g]) * max(drive[g], 0.0)
-        spread += abs(drive[g]) * max(upper[g], 0.0)
-    value = 0.0
-    size = 0.0
-    total = 0.0
-    largest = 0.0
-    for i in range(target.shape[0]):
-        value += lam[i] * target[i]
-        size += lam[i] * lam[i]
-        total += abs(lam[i])
-        largest = max(largest, abs(target[i]))
-    noise = noise_factor * (total * largest + spread)
-    if size <= 0.0:
-        return 0.0
-    return (value - support - noise) / math.sqrt(size)
-
-
-@_compiled
+@compiled
 def _newton_frame(
     gen,
     target,
@@ -337,8 +88,8 @@ def _newton_frame(
         work_g[0], work_g[1], work_g[2], work_g[3], work_g[4], work_g[5],
     )  # fmt: skip
     mu_value = mu if penalised else 0.0
-    _outer_products(gen, outer[:groups])
-    norm = _evaluate(gen, target, quad, lin, const, lower, upper, lam, mu_value, drive, a, gradient)
+    outer_products(gen, outer[:groups])
+    norm = evaluate(gen, target, quad, lin, const, lower, upper, lam, mu_value, drive, a, gradient)
     best = norm
     since = 0
     threshold = 10.0 * tol * math.sqrt(n)
@@ -348,7 +99,7 @@ def _newton_frame(
         if norm <= tol + rounding:
             status = CONVERGED
             break
-        if certify and _certificate(target, lower, upper, lam, drive, noise_factor) > threshold:
+        if certify and certificate(target, lower, upper, lam, drive, noise_factor) > threshold:
             status = UNREACHABLE
             break
         if stall >= 0:
@@ -361,8 +112,8 @@ def _newton_frame(
                 break
         if it == max_iter:
             break
-        _weights(quad, lin, lower, upper, a, weight, min(kink * norm, kink_cap))
-        _direction(
+        weights(quad, lin, lower, upper, a, weight, min(kink * norm, kink_cap))
+        direction(
             outer[:groups], weight, gradient, norm, mu_value, penalised, params, gram,
             outer[groups], d,
         )  # fmt: skip
@@ -405,7 +156,7 @@ def _newton_frame(
                 break
         for i in range(n):
             trial_lam[i] = lam[i] + d[i]
-        trial_norm = _evaluate(
+        trial_norm = evaluate(
             gen, target, quad, lin, const, lower, upper, trial_lam, mu_value, trial_drive,
             trial_a, trial_gradient,
         )  # fmt: skip
@@ -421,13 +172,13 @@ def _newton_frame(
             a[:] = trial_a
             gradient[:] = trial_gradient
         else:
-            step = _line_step(
+            step = line_step(
                 gen, target, quad, lin, const, lower, upper, lam, mu_value, drive, gradient, d,
                 end, trial_a, change, params,
             )  # fmt: skip
             for i in range(n):
                 lam[i] += step * d[i]
-            norm = _evaluate(
+            norm = evaluate(
                 gen, target, quad, lin, const, lower, upper, lam, mu_value, drive, a, gradient
             )
         iterations += 1
@@ -436,7 +187,7 @@ def _newton_frame(
     return iterations, status
 
 
-@_compiled
+@compiled
 def _workspace(n, groups):
     """Scratch space of :func:`_newton_frame` for frames of ``n`` DOF and ``groups`` groups:
     ``work_n`` (4, n), ``work_g`` (6, G), ``gram`` (n, n), ``outer`` (G + 1, n (n+1) / 2)."""
@@ -448,7 +199,7 @@ def _workspace(n, groups):
     )
 
 
-@_compiled
+@compiled
 def newton(
     gen,
     target,
@@ -521,7 +272,7 @@ def newton(
     return excitation, multipliers, iterations, status
 
 
-@_compiled
+@compiled
 def _initial_frame(gen, target, quad, lin, const, lower, upper, params, out, work_n, work_g, gram):
     """Starting multipliers of one frame into ``out`` (n,): the direction a quadratic surrogate
     of the criterion gives, scaled so that the torque it produces matches the target best in
@@ -548,8 +299,8 @@ def _initial_frame(gen, target, quad, lin, const, lower, upper, params, out, wor
         for g in range(groups):
             s -= gen[i, g] * lower[g]
         wanted[i] = s
-    _cholesky_solve(gram, wanted, out)
-    _evaluate(gen, target, quad, lin, const, lower, upper, out, 0.0, drive, a, gradient)
+    cholesky_solve(gram, wanted, out)
+    evaluate(gen, target, quad, lin, const, lower, upper, out, 0.0, drive, a, gradient)
     along = 0.0
     size = 0.0
     for i in range(n):
@@ -561,7 +312,7 @@ def _initial_frame(gen, target, quad, lin, const, lower, upper, params, out, wor
         out[i] *= ratio * ratio
 
 
-@_compiled
+@compiled
 def initial_multipliers(gen, target, quad, lin, const, lower, upper, params):
     """Starting multipliers (k, n) of every frame (see :func:`_initial_frame`)."""
     k, n, groups = gen.shape
@@ -575,27 +326,7 @@ def initial_multipliers(gen, target, quad, lin, const, lower, upper, params):
     return out
 
 
-@_compiled
-def _torque_scale(gen, largest_rest, scale_floor, rounding_factor):
-    """Torque scale of one frame (N*m): its largest torque left after the lower bounds
-    ``largest_rest``, at least ``scale_floor`` of the largest torque a group can add (``gen``
-    (n, G), unscaled), 1 if both vanish; and the rounding floor of its scaled residual."""
-    n, groups = gen.shape
-    largest_gen = 0.0
-    largest_row = 0.0
-    for i in range(n):
-        row = 0.0
-        for g in range(groups):
-            row += abs(gen[i, g])
-            largest_gen = max(largest_gen, abs(gen[i, g]))
-        largest_row = max(largest_row, row)
-    scale = max(largest_rest, scale_floor * largest_gen)
-    if not scale > 0.0:
-        scale = 1.0
-    return scale, rounding_factor * largest_row / scale
-
-
-@_compiled
+@compiled
 def solve_frame(
     gen,
     target,
@@ -625,7 +356,8 @@ def solve_frame(
     creeping off at the square-root kink of its response converges linearly there, in tens of
     iterations of a few microseconds each.
 
-    The frame is scaled by its torque scale (as :func:`scaled_problem` does) and solved by the
+    The frame is scaled by its torque scale (as
+    :func:`~rehabplan.muscles.kernel_scaling.scaled_problem` does) and solved by the
     same Newton ascent, certifying unreachable torques.  The excitations go to ``a_out`` (G,).
     Returns the multipliers (n,) in the units of ``lam``, the iterations and the status.
     """
@@ -633,7 +365,7 @@ def solve_frame(
     largest_rest = 0.0
     for i in range(n):
         largest_rest = max(largest_rest, abs(target[i]))
-    scale, rounding = _torque_scale(gen, largest_rest, scale_floor, rounding_factor)
+    scale, rounding = frame_scale(gen, largest_rest, scale_floor, rounding_factor)
     scaled_gen = gen / scale
     scaled_target = target / scale
     work_n, work_g, gram, outer = _workspace(n, groups)
@@ -665,103 +397,3 @@ def solve_frame(
         )  # fmt: skip
         iterations += more
     return multipliers / scale, iterations, status
-
-
-@_compiled
-def scaled_problem(arms, tau, area, f_min, f_max, index, n_groups, scale_floor, rounding_factor):
-    """The frames in scaled excitation form (see :mod:`rehabplan.muscles.distribution`).
-
-    Parameters
-    ----------
-    arms : ndarray, shape (k, n, A)
-        Moment arms (m).
-    tau : ndarray, shape (k, n)
-        Torques (N*m).
-    area : ndarray, shape (A,)
-        PCSA (m^2).
-    f_min, f_max : ndarray, shape (k, A)
-        Force bounds (N).
-    index : ndarray of int, shape (A,)
-        Group of every actuator (0..n_groups-1).
-    n_groups : int
-        Number of groups G.
-    scale_floor, rounding_factor : float
-        :attr:`~rehabplan.muscles.tolerances.SolverTolerances.scale_floor` and ``rounding``.
-
-    Returns
-    -------
-    gen, target, quad, lin, const, lower, upper, rounding, torque_scale, cost_scale
-        The scaled problem's arrays (k, n, G), (k, n), five of (k, G), (k,), and the torque
-        (N*m) and cost scales (k,).
-    """
-    k, n, actuators = arms.shape
-    gen = np.zeros((k, n, n_groups))
-    target = np.empty((k, n))
-    quad = np.zeros((k, n_groups))
-    lin = np.zeros((k, n_groups))
-    const = np.zeros((k, n_groups))
-    lower = np.zeros((k, n_groups))
-    upper = np.zeros((k, n_groups))
-    rounding = np.empty(k)
-    torque_scale = np.empty(k)
-    cost_scale = np.empty(k)
-    for f in range(k):
-        for j in range(actuators):
-            g = index[j]
-            span = f_max[f, j] - f_min[f, j]
-            base_stress = f_min[f, j] / area[j]
-            span_stress = span / area[j]
-            quad[f, g] += 3.0 * span_stress**3
-            lin[f, g] += 6.0 * base_stress * span_stress**2
-            const[f, g] += 3.0 * base_stress**2 * span_stress
-            for i in range(n):
-                gen[f, i, g] += arms[f, i, j] * span
-        largest_rest = 0.0
-        for i in range(n):
-            s = tau[f, i]
-            for j in range(actuators):
-                s -= arms[f, i, j] * f_min[f, j]
-            target[f, i] = s
-            largest_rest = max(largest_rest, abs(s))
-        scale, rounding[f] = _torque_scale(gen[f], largest_rest, scale_floor, rounding_factor)
-        cost = 0.0
-        for g in range(n_groups):
-            cost += quad[f, g] + lin[f, g] + const[f, g]
-        cost /= n_groups
-        if not cost > 0.0:
-            cost = 1.0
-        torque_scale[f] = scale
-        cost_scale[f] = cost
-        for i in range(n):
-            target[f, i] /= scale
-            for g in range(n_groups):
-                gen[f, i, g] /= scale
-        for g in range(n_groups):
-            movable = quad[f, g] > 0.0
-            quad[f, g] = quad[f, g] / cost if movable else 1.0
-            lin[f, g] /= cost
-            const[f, g] /= cost
-            upper[f, g] = 1.0 if movable else 0.0
-    return gen, target, quad, lin, const, lower, upper, rounding, torque_scale, cost_scale
-
-
-@_compiled
-def forces_from_excitation(arms, tau, area, f_min, f_max, index, excitation):
-    """Actuator forces (k, A) N from group excitations, the residual torque (k, n) N*m they
-    leave and the criterion sum (f / PCSA)^3 (k,) Pa^3."""
-    k, n, actuators = arms.shape
-    forces = np.empty((k, actuators))
-    residual = np.empty((k, n))
-    objective = np.zeros(k)
-    for f in range(k):
-        for j in range(actuators):
-            span = f_max[f, j] - f_min[f, j]
-            value = min(f_min[f, j] + excitation[f, index[j]] * span, f_max[f, j])
-            forces[f, j] = value
-            objective[f] += (value / area[j]) ** 3
-        for i in range(n):
-            s = tau[f, i]
-            for j in range(actuators):
-                s -= arms[f, i, j] * forces[f, j]
-            residual[f, i] = s
-    return forces, residual, objective

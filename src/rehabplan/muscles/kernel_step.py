@@ -1,0 +1,408 @@
+"""The compiled pieces of one dual Newton step of a frame: response, dual, direction, line search.
+
+A frame in scaled excitation form (n DOF, G groups; see :mod:`rehabplan.muscles.kernel`) is
+evaluated at multipliers ``lam`` (each group's closed-form response and the torque residual,
+the gradient of the dual); :func:`direction` is the Levenberg-Marquardt regularised Newton
+direction (Cholesky of the n x n dual Hessian, summed from each group's outer product);
+:func:`line_step` the exact line search on the monotone slope of the dual; :func:`certificate`
+the lower bound on the distance to the reachable set that proves a target unreachable.  The
+Newton ascent that strings them together is :mod:`rehabplan.muscles.kernel`.  Compiled with
+Numba (:data:`compiled`), strict IEEE arithmetic (no ``fastmath``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+__all__ = [
+    "certificate", "cholesky_solve", "compiled", "direction", "evaluate", "line_step",
+    "outer_products", "weights",
+]  # fmt: skip
+
+#: The compilation of every kernel function: cached on disk, ``nogil`` so that threads may
+#: share the work, NumPy's error model (a division by zero gives inf or NaN, no exception).
+compiled = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@compiled
+def _response(quad, lin, const, lower, upper, drive):
+    """Minimiser over [lower, upper] of ``phi(a) - drive a`` for one group (closed form; the
+    root of ``quad a^2 + lin a + const = drive`` written without cancellation)."""
+    if drive <= const:  # below the group's threshold: the lower bound, no square root
+        return min(max(0.0, lower), upper)
+    excess = drive - const
+    root = math.sqrt(lin * lin + 4.0 * quad * excess) + lin + 1e-300
+    a = 2.0 * excess / root
+    return min(max(a, lower), upper)
+
+
+@compiled
+def _transpose_product(gen, vector, out):
+    """``out = gen^T vector`` (G,), summed over the rows in order (row by row, so that the
+    loop over the contiguous groups vectorises)."""
+    n, groups = gen.shape
+    for g in range(groups):
+        out[g] = 0.0
+    for i in range(n):
+        v = vector[i]
+        for g in range(groups):
+            out[g] += v * gen[i, g]
+
+
+@compiled
+def evaluate(gen, target, quad, lin, const, lower, upper, lam, mu, drive, a, gradient):
+    """The (penalised) dual at ``lam``: drives, excitations and the torque residual less
+    ``mu lam``, written into ``drive``, ``a`` and ``gradient``; returns its largest entry.
+
+    Parameters
+    ----------
+    gen : ndarray, shape (n, G)
+        Torque per unit excitation (scaled).
+    target : ndarray, shape (n,)
+        Target torque (scaled).
+    quad, lin, const, lower, upper : ndarray, shape (G,)
+        Marginal-cost coefficients and excitation bounds.
+    lam : ndarray, shape (n,)
+        Multipliers.
+    mu : float
+        Penalty of the dual (0: the plain dual).
+    drive, a : ndarray, shape (G,)
+        Out: ``b_g . lam`` and the groups' responses (excitations).
+    gradient : ndarray, shape (n,)
+        Out: the torque residual less ``mu lam`` (scaled).
+
+    Returns
+    -------
+    float
+        The largest absolute entry of ``gradient``.
+    """
+    n, groups = gen.shape
+    _transpose_product(gen, lam, drive)
+    for g in range(groups):
+        a[g] = _response(quad[g], lin[g], const[g], lower[g], upper[g], drive[g])
+    norm = 0.0
+    for i in range(n):
+        s = target[i] - mu * lam[i]
+        for g in range(groups):
+            s -= gen[i, g] * a[g]
+        gradient[i] = s
+        norm = max(norm, abs(s))
+    return norm
+
+
+@compiled
+def cholesky_solve(matrix, rhs, out):
+    """Solve ``matrix x = rhs`` (symmetric positive definite, lower triangle read) into ``out``;
+    ``matrix`` is overwritten by its Cholesky factor.  A non-positive pivot gives NaN.
+
+    Parameters
+    ----------
+    matrix : ndarray, shape (n, n)
+        The matrix (lower triangle read); overwritten by its Cholesky factor.
+    rhs : ndarray, shape (n,)
+        Right-hand side.
+    out : ndarray, shape (n,)
+        Out: the solution.
+    """
+    n = rhs.shape[0]
+    for j in range(n):
+        pivot = matrix[j, j]
+        for m in range(j):
+            pivot -= matrix[j, m] * matrix[j, m]
+        root = math.sqrt(pivot) if pivot > 0.0 else math.nan
+        matrix[j, j] = root
+        for i in range(j + 1, n):
+            entry = matrix[i, j]
+            for m in range(j):
+                entry -= matrix[i, m] * matrix[j, m]
+            matrix[i, j] = entry / root
+    for i in range(n):
+        value = rhs[i]
+        for m in range(i):
+            value -= matrix[i, m] * out[m]
+        out[i] = value / matrix[i, i]
+    for i in range(n - 1, -1, -1):
+        value = out[i]
+        for m in range(i + 1, n):
+            value -= matrix[m, i] * out[m]
+        out[i] = value / matrix[i, i]
+
+
+@compiled
+def weights(quad, lin, lower, upper, a, weight, floor):
+    """``da_g / dc_g``: ``1 / phi_g''(a_g)`` strictly inside the bounds, zero at a bound, with
+    the curvature taken at ``max(a_g, floor)``.
+
+    A group just switching on has ``phi_g'' -> lin_g``, zero for a group without passive
+    force, so its weight (the slope of its square-root response) is unbounded and the Newton
+    direction barely moves its drive: the ascent then creeps along the response in many short
+    steps.  The floor (:func:`rehabplan.muscles.kernel._newton_frame` ties it to the residual, so that it vanishes at
+    the solution) bounds the weight far from the solution and leaves the final Newton steps
+    exact.
+
+    Parameters
+    ----------
+    quad, lin, lower, upper : ndarray, shape (G,)
+        Marginal-cost coefficients and excitation bounds (scaled).
+    a : ndarray, shape (G,)
+        Excitations.
+    weight : ndarray, shape (G,)
+        Out: the weights (scaled).
+    floor : float
+        Excitation at which the curvature is taken at least.
+    """
+    for g in range(a.shape[0]):
+        inside = lower[g] < a[g] < upper[g]
+        weight[g] = 1.0 / (2.0 * quad[g] * max(a[g], floor) + lin[g]) if inside else 0.0
+
+
+@compiled
+def outer_products(gen, outer):
+    """Every group's ``b_g b_g^T`` (lower triangle, row by row) into ``outer`` (G, n (n+1) / 2):
+    fixed for a frame, so each dual Hessian is a weighted sum of these rows.
+
+    Parameters
+    ----------
+    gen : ndarray, shape (n, G)
+        Torque per unit excitation ``b_g`` as columns (scaled).
+    outer : ndarray, shape (G, n (n+1) / 2)
+        Out: the packed outer products.
+    """
+    n, groups = gen.shape
+    for g in range(groups):
+        p = 0
+        for i in range(n):
+            for j in range(i + 1):
+                outer[g, p] = gen[i, g] * gen[j, g]
+                p += 1
+
+
+@compiled
+def direction(outer, weight, gradient, norm, mu, penalised, params, gram, packed, out):
+    """Regularised Newton direction: ``(sum_g w_g b_g b_g^T + shift I) d = gradient``.
+
+    The dual Hessian is summed over the free groups (``w_g > 0``) from their outer products
+    ``outer`` (:func:`outer_products`) into ``packed`` (n (n+1) / 2,), one contiguous row at a
+    time, then unpacked into the lower triangle of ``gram`` (n, n) for the Cholesky solve.
+
+    Parameters
+    ----------
+    outer : ndarray, shape (G, n (n+1) / 2)
+        The groups' outer products (:func:`outer_products`).
+    weight : ndarray, shape (G,)
+        The groups' weights (:func:`weights`).
+    gradient : ndarray, shape (n,)
+        Gradient of the dual (scaled torque residual).
+    norm : float
+        Its largest absolute entry (sets the Levenberg-Marquardt shift).
+    mu : float
+        Penalty of the dual, the shift when ``penalised``.
+    penalised : bool
+        Ascend the penalised dual.
+    params : tuple of float
+        :meth:`~rehabplan.muscles.tolerances.SolverTolerances.kernel_parameters`.
+    gram : ndarray, shape (n, n)
+        Scratch space (the shifted dual Hessian, then its Cholesky factor).
+    packed : ndarray, shape (n (n+1) / 2,)
+        Scratch space.
+    out : ndarray, shape (n,)
+        Out: the direction ``d``.
+    """
+    lm_factor, damping_floor = params[0], params[1]
+    n = gradient.shape[0]
+    groups, size = outer.shape
+    for p in range(size):
+        packed[p] = 0.0
+    for g in range(groups):
+        w = weight[g]
+        if w == 0.0:
+            continue
+        for p in range(size):
+            packed[p] += w * outer[g, p]
+    p = 0
+    for i in range(n):
+        for j in range(i + 1):
+            gram[i, j] = packed[p]
+            p += 1
+    trace = 0.0
+    for i in range(n):
+        trace += gram[i, i]
+    if penalised:
+        shift = mu
+    else:
+        shift = lm_factor * norm * min(norm, 1.0) + damping_floor + 1e-12 * trace / n
+    for i in range(n):
+        gram[i, i] += shift
+    cholesky_solve(gram, gradient, out)
+
+
+@compiled
+def _slope_along(
+    gen, target, quad, lin, const, lower, upper, drive, change, offset, quadratic, s, a
+):
+    """Slope of the dual at ``lam + s d`` along ``d`` and its derivative, with the excitations
+    ``a`` there (``change = B^T d``, ``offset = d . target`` less the penalty's part)."""
+    value = offset - s * quadratic
+    derivative = -quadratic
+    for g in range(change.shape[0]):
+        ag = _response(quad[g], lin[g], const[g], lower[g], upper[g], drive[g] + s * change[g])
+        a[g] = ag
+        value -= change[g] * ag
+        if lower[g] < ag < upper[g]:
+            derivative -= change[g] * change[g] / (2.0 * quad[g] * ag + lin[g])
+    return value, derivative
+
+
+@compiled
+def line_step(
+    gen,
+    target,
+    quad,
+    lin,
+    const,
+    lower,
+    upper,
+    lam,
+    mu,
+    drive,
+    gradient,
+    d,
+    end,
+    trial_a,
+    change,
+    params,
+):
+    """Exact line search along ``d`` (where the full step is not good enough): the step whose
+    slope has fallen to ``curvature`` of the initial one (Newton's method on the monotone slope,
+    safeguarded by the bracket of known signs with Illinois regula falsi, capped at
+    ``max_step``).  ``end`` is the slope at the full step, ``trial_a`` its excitations.
+
+    Parameters
+    ----------
+    gen, target, quad, lin, const, lower, upper
+        The frame, as in :func:`evaluate`.
+    lam : ndarray, shape (n,)
+        Multipliers at the start of the line.
+    mu : float
+        Penalty of the dual (0: the plain dual).
+    drive, gradient : ndarray, shape (G,) and (n,)
+        Drives and gradient at ``lam``.
+    d : ndarray, shape (n,)
+        The direction.
+    end : float
+        Slope along ``d`` at the full step.
+    trial_a : ndarray, shape (G,)
+        The excitations at the full step; overwritten (scratch).
+    change : ndarray, shape (G,)
+        Scratch space (``B^T d``).
+    params : tuple of float
+        :meth:`~rehabplan.muscles.tolerances.SolverTolerances.kernel_parameters`.
+
+    Returns
+    -------
+    float
+        The step along ``d`` (a multiple of it).
+    """
+    curvature, max_step, line_iter = params[2], params[3], int(params[4])
+    n, groups = gen.shape
+    slope = 0.0
+    offset = 0.0
+    quadratic = 0.0
+    for i in range(n):
+        slope += gradient[i] * d[i]
+        offset += d[i] * target[i]
+        offset -= mu * d[i] * lam[i]
+        quadratic += mu * d[i] * d[i]
+    _transpose_product(gen, d, change)
+    wanted = curvature * slope
+    if end > 0:
+        low, f_low, high, f_high = 1.0, end, math.inf, -math.inf
+    else:
+        low, f_low, high, f_high = 0.0, slope, 1.0, end
+    step = low
+    at, f_at = 1.0, end
+    df_at = -quadratic
+    for g in range(groups):
+        if lower[g] < trial_a[g] < upper[g]:
+            df_at -= change[g] * change[g] / (2.0 * quad[g] * trial_a[g] + lin[g])
+    side = 0.0
+    for _ in range(line_iter):
+        newton = at - f_at / df_at if df_at < 0 else at
+        bounded = math.isfinite(high)
+        width = high - low if bounded else 0.0
+        top = high - 1e-3 * width if bounded else math.inf
+        bottom = low + 1e-3 * width
+        if bottom < newton < top:
+            guess = newton
+        else:
+            secant = low + f_low * (high - low) / (f_low - f_high) if bounded else max_step
+            guess = min(max(secant, bottom), top)
+        guess = min(guess, max_step)
+        value, derivative = _slope_along(
+            gen, target, quad, lin, const, lower, upper, drive, change, offset, quadratic, guess,
+            trial_a,
+        )  # fmt: skip
+        at, f_at, df_at = guess, value, derivative
+        right = value > 0
+        good = abs(value) <= wanted
+        step = guess if (right or good) else low
+        if right:
+            low = guess
+            f_low = value
+            if side > 0:
+                f_high *= 0.5
+            side = 1.0
+        else:
+            high = guess
+            f_high = value
+            if side < 0:
+                f_low *= 0.5
+            side = -1.0
+        if good or (right and guess >= max_step):
+            break
+    return step
+
+
+@compiled
+def certificate(target, lower, upper, lam, drive, noise_factor):
+    """Lower bound on the distance from the target to the reachable set from ``lam`` (see
+    :func:`rehabplan.muscles.distribution` docs), less a bound on its rounding.
+
+    Parameters
+    ----------
+    target : ndarray, shape (n,)
+        Target torque (scaled).
+    lower, upper : ndarray, shape (G,)
+        Excitation bounds.
+    lam : ndarray, shape (n,)
+        Multipliers.
+    drive : ndarray, shape (G,)
+        ``b_g . lam``.
+    noise_factor : float
+        Relative rounding of the support function.
+
+    Returns
+    -------
+    float
+        The bound (scaled torque units, 2-norm); zero when ``lam`` vanishes.
+    """
+    support = 0.0
+    spread = 0.0
+    for g in range(drive.shape[0]):
+        support += lower[g] * drive[g] + (upper[g] - lower[g]) * max(drive[g], 0.0)
+        spread += abs(drive[g]) * max(upper[g], 0.0)
+    value = 0.0
+    size = 0.0
+    total = 0.0
+    largest = 0.0
+    for i in range(target.shape[0]):
+        value += lam[i] * target[i]
+        size += lam[i] * lam[i]
+        total += abs(lam[i])
+        largest = max(largest, abs(target[i]))
+    noise = noise_factor * (total * largest + spread)
+    if size <= 0.0:
+        return 0.0
+    return (value - support - noise) / math.sqrt(size)
