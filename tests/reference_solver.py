@@ -21,17 +21,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rehabplan.muscles import distribution, kernel
-from rehabplan.muscles.distribution import (
-    _certificate,
-    _marginal,
-    _Outcome,
-    _Point,
-    _point,
-    _Problem,
-    _response,
-    _Result,
-)
+from rehabplan.muscles import distribution, kernel, passes
+from rehabplan.muscles.ascent import Outcome as _Outcome
+from rehabplan.muscles.ascent import Result as _Result
+from rehabplan.muscles.problem import Point as _Point
+from rehabplan.muscles.problem import Problem as _Problem
+from rehabplan.muscles.problem import certificate as _certificate
+from rehabplan.muscles.problem import marginal as _marginal
+from rehabplan.muscles.problem import point as _point
+from rehabplan.muscles.problem import response as _response
 
 __all__ = ["distribute_forces"]
 
@@ -312,7 +310,7 @@ def _newton(problem: _Problem, lam: FloatArray, tol: float, max_iter: int) -> _O
 
     Every iteration: a regularised Newton direction, the full step or an exact line search,
     and, near the solution, the primal finish.  Frames whose multipliers prove the target
-    unreachable by more than ``10 tol`` (:func:`~rehabplan.muscles.distribution._certificate`)
+    unreachable by more than ``10 tol`` (:func:`~rehabplan.muscles.problem.certificate`)
     stop as ``_UNREACHABLE``, frames whose residual has not halved in ``_STALL`` iterations as
     ``_OPEN``.  Converged frames are frozen and, once they are a tenth of the working set,
     dropped from it.
@@ -403,10 +401,10 @@ def _first_pass(
     least_squares: bool = True,
 ) -> _Result:
     """The batched Newton ascent of every frame, chunk by chunk, in the form the package's
-    :func:`~rehabplan.muscles.distribution._settle` continues from."""
+    :func:`~rehabplan.muscles.passes.settle` continues from."""
     k = problem.target.shape[0]
     result = _Result.empty(problem)
-    for rows in distribution._chunks(k):
+    for rows in passes.chunks(k):
         sub = problem.take(rows)
         if start is None:
             lam = _initial_multipliers(sub)

@@ -15,9 +15,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear, minimize
 
-import rehabplan.muscles.distribution as distribution
+import rehabplan.muscles.last_resort as last_resort
+import rehabplan.muscles.passes as passes
 from rehabplan.errors import ConfigError, ModelError
 from rehabplan.muscles import TOLERANCES, ForceDistribution, distribute_forces, kernel
+from rehabplan.muscles.ascent import Result, initial_multipliers
+from rehabplan.muscles.hard_frames import solve_hard
+from rehabplan.muscles.problem import scaled_problem
 
 # --------------------------------------------------------------------------- leg-size problems
 
@@ -270,9 +274,9 @@ def test_hard_frame_path_reaches_the_newton_solution(grouped: bool) -> None:
     torques[:40] *= np.linspace(1.5, 6.0, 40)[:, None]
     reference = distribute_forces(arms, torques, pcsa, f_min, f_max, groups=groups)
     index = np.arange(N_ACT) if groups is None else groups
-    problem, _, _ = distribution._scaled_problem(arms, torques, pcsa, f_min, f_max, index)
-    start = distribution._initial_multipliers(problem)
-    result = distribution._solve_hard(problem, start, TOLERANCES.cold_penalties, TOLERANCES.tol)
+    problem, _, _ = scaled_problem(arms, torques, pcsa, f_min, f_max, index)
+    start = initial_multipliers(problem)
+    result = solve_hard(problem, start, TOLERANCES.cold_penalties, TOLERANCES.tol)
     assert result.done.mean() > 0.95
     np.testing.assert_array_equal(result.feasible[result.done], reference.feasible[result.done])
     assert reference.feasible.any() and not reference.feasible.all()
@@ -461,7 +465,7 @@ def test_no_frames() -> None:
 
 def _nothing_done(problem: object, lam: np.ndarray, factors: object, tol: float) -> object:
     k = lam.shape[0]
-    return distribution._Result(
+    return Result(
         np.zeros((k, problem.lower.shape[1])), np.zeros_like(lam), np.zeros(k, dtype=np.int64),  # type: ignore[attr-defined]
         np.zeros(k, dtype=bool), np.zeros(k, dtype=bool),
     )  # fmt: skip
@@ -474,8 +478,8 @@ def test_frames_left_unconverged_go_to_the_verified_last_resort(
     returns the optimum."""
     arms, torques, pcsa, f_min, f_max, _ = leg_problems(3, seed=2, grouped=False)
     reference = distribute_forces(arms, torques, pcsa, f_min, f_max)
-    monkeypatch.setattr(distribution, "_solve_hard", _nothing_done)
-    monkeypatch.setattr(distribution, "TOLERANCES", dataclasses.replace(TOLERANCES, polish_iter=0))
+    monkeypatch.setattr(passes, "solve_hard", _nothing_done)
+    monkeypatch.setattr(last_resort, "TOLERANCES", dataclasses.replace(TOLERANCES, polish_iter=0))
     result = distribute_forces(arms, torques, pcsa, f_min, f_max, max_iter=1)
     assert result.feasible.all()
     np.testing.assert_allclose(result.objective, reference.objective, rtol=1e-6)
@@ -493,9 +497,9 @@ def test_unverified_last_resort_returns_the_least_squares_point(
     def broken(*args: object, **kwargs: object) -> None:
         raise ValueError("broken on purpose")
 
-    monkeypatch.setattr(distribution, "_solve_hard", _nothing_done)
-    monkeypatch.setattr(distribution, "TOLERANCES", dataclasses.replace(TOLERANCES, polish_iter=0))
-    monkeypatch.setattr(distribution, "minimize", broken)
+    monkeypatch.setattr(passes, "solve_hard", _nothing_done)
+    monkeypatch.setattr(last_resort, "TOLERANCES", dataclasses.replace(TOLERANCES, polish_iter=0))
+    monkeypatch.setattr(last_resort, "minimize", broken)
     result = distribute_forces(arms, torques, pcsa, f_min, f_max, max_iter=1)
     assert not result.feasible.any()
     assert np.all(result.forces >= f_min) and np.all(result.forces <= f_max)

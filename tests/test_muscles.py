@@ -15,7 +15,7 @@ from test_force_design import PAPER_PLAN
 
 import rehabplan as rp
 from rehabplan.evaluation import Context, evaluate
-from rehabplan.muscles import TOLERANCES, distribute_forces, distribution
+from rehabplan.muscles import TOLERANCES, ascent, distribute_forces
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
 from rehabplan.robot.force_design import force_direction, shear_jacobian, solve_muscles
 from rehabplan.settings import Settings
@@ -91,7 +91,7 @@ def test_curvature_floor_changes_the_path_not_the_solution(
     arms, torques, pcsa, f_min, f_max, groups = load_search_frames(1000)
     ours = distribute_forces(arms, torques, pcsa, f_min, f_max, groups=groups)
     exact = replace(TOLERANCES, kink=0.0, kink_cap=0.0).kernel_parameters()
-    monkeypatch.setattr(distribution, "_PARAMETERS", exact)
+    monkeypatch.setattr(ascent, "_PARAMETERS", exact)
     plain = distribute_forces(arms, torques, pcsa, f_min, f_max, groups=groups)
     np.testing.assert_array_equal(ours.feasible, plain.feasible)
     assert 0 < ours.feasible.sum() < ours.feasible.size  # both kinds of frame are present
