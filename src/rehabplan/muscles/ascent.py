@@ -57,8 +57,9 @@ def newton(
     Every iteration: a regularised Newton direction, the full step or an exact line search,
     and, near the solution, the primal finish.  ``mu`` penalises the multipliers (a strongly
     concave dual, the continuation of
-    :func:`~rehabplan.muscles.hard_frames.solve_hard`).  With ``certify``, frames whose multipliers prove
-    the target unreachable by more than ``10 tol`` (see :func:`~rehabplan.muscles.problem.certificate`) stop as
+    :func:`~rehabplan.muscles.hard_frames.solve_hard`).  With ``certify``, frames whose
+    multipliers prove the target unreachable by more than ``10 tol`` (see
+    :func:`~rehabplan.muscles.problem.certificate`) stop as
     ``UNREACHABLE``; with ``stall``, frames whose residual has not halved in that many
     iterations stop as ``OPEN``.
 

@@ -88,7 +88,8 @@ FloatArray = NDArray[np.float64]
 IndexArray = NDArray[np.intp]
 
 #: Default convergence tolerance: largest torque residual relative to the frame's torque scale
-#: (the largest |tau - R f_min| over the DOFs, N*m; see :func:`~rehabplan.muscles.kernel_scaling.frame_scale`).
+#: (the largest |tau - R f_min| over the DOFs, N*m; see
+#: :func:`~rehabplan.muscles.kernel_scaling.frame_scale`).
 DEFAULT_TOL = TOLERANCES.tol
 
 
@@ -234,7 +235,8 @@ def distribute_forces_with(
 ) -> Callable[..., ForceDistribution]:
     """:func:`distribute_forces` (the same signature, checks and result) with its problem
     set-up and first pass given: ``set_up`` builds the scaled problem (:data:`SetUp`),
-    ``first_pass`` (:data:`~rehabplan.muscles.passes.FirstPass`) solves what it can before the hard-frame path.
+    ``first_pass`` (:data:`~rehabplan.muscles.passes.FirstPass`) solves what it can before the
+    hard-frame path.
     :func:`distribute_forces` runs the compiled kernel's; a test reference may put an
     independent implementation of either in their place."""
     signature = inspect.signature(distribute_forces)

@@ -220,7 +220,8 @@ def solve_hard(problem: Problem, lam: FloatArray, factors: tuple[float, ...], to
         Starting multipliers (scaled).
     factors : tuple of float
         Penalties of the continuation, in units of the dual's curvature scale
-        (:attr:`~rehabplan.muscles.tolerances.SolverTolerances.cold_penalties` or ``warm_penalties``).
+        (:attr:`~rehabplan.muscles.tolerances.SolverTolerances.cold_penalties` or
+        ``warm_penalties``).
     tol : float
         Convergence tolerance (scaled torque residual).
 

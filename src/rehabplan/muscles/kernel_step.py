@@ -138,9 +138,9 @@ def weights(quad, lin, lower, upper, a, weight, floor):
     A group just switching on has ``phi_g'' -> lin_g``, zero for a group without passive
     force, so its weight (the slope of its square-root response) is unbounded and the Newton
     direction barely moves its drive: the ascent then creeps along the response in many short
-    steps.  The floor (:func:`rehabplan.muscles.kernel._newton_frame` ties it to the residual, so that it vanishes at
-    the solution) bounds the weight far from the solution and leaves the final Newton steps
-    exact.
+    steps.  The floor (:func:`rehabplan.muscles.kernel._newton_frame` ties it to the residual,
+    so that it vanishes at the solution) bounds the weight far from the solution and leaves the
+    final Newton steps exact.
 
     Parameters
     ----------

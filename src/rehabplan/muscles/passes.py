@@ -65,7 +65,8 @@ def first_pass(
     problem : Problem
         The batch of frames (k frames, n DOF, G groups; scaled).
     start : ndarray, shape (k, n), optional
-        Starting multipliers (scaled; a row with a non-finite entry starts cold); ``None``: all cold.
+        Starting multipliers (scaled; a row with a non-finite entry starts cold); ``None``: all
+        cold.
     tol : float
         Convergence tolerance (scaled torque residual).
     max_iter : int
@@ -100,9 +101,11 @@ FirstPass = Callable[[Problem, FloatArray | None, float, int, bool], Result]
 
 
 def settle(problem: Problem, result: Result, start: FloatArray | None, tol: float) -> Result:
-    """Finish what a first pass left open (in place): :func:`~rehabplan.muscles.hard_frames.solve_hard` on the frames not
-    done (warm-started frames from their multipliers first, then cold), then the per-frame
-    :func:`~rehabplan.muscles.last_resort.last_resort`; a non-finite result raises :class:`~rehabplan.errors.ModelError`.
+    """Finish what a first pass left open (in place):
+    :func:`~rehabplan.muscles.hard_frames.solve_hard` on the frames not done (warm-started
+    frames from their multipliers first, then cold), then the per-frame
+    :func:`~rehabplan.muscles.last_resort.last_resort`; a non-finite result raises
+    :class:`~rehabplan.errors.ModelError`.
 
     Parameters
     ----------

@@ -80,7 +80,7 @@ def validated(
     f_max: ArrayLike,
     groups: ArrayLike | None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, IndexArray | None]:
-    """The arguments of :func:`~rehabplan.muscles.distribution.distribute_forces` as arrays, checked.
+    """The arguments of :func:`~rehabplan.muscles.distribution.distribute_forces`, checked.
 
     Parameters
     ----------
