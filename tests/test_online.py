@@ -822,7 +822,7 @@ def _newton_shear(program, log, k: int, forces: np.ndarray) -> np.ndarray:
 def test_simulated_knee_shear_obeys_newtons_law_with_every_load(
     program, knee, accounted, wanted
 ) -> None:
-    from rehabplan.online.patient_sim import actual_knee_state
+    from rehabplan.online.leg_dynamics import actual_knee_state
 
     model = program.model
     checked = 0

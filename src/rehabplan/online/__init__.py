@@ -20,8 +20,9 @@ from rehabplan.online.corrector import Command, Corrector, Event, Measurement, S
 from rehabplan.online.kinematics import FootKinematics, IKResult
 from rehabplan.online.knee_model import KneeShearModel, KneeState
 from rehabplan.online.knee_table import KneeTable
+from rehabplan.online.leg_dynamics import SimulatedPatient
 from rehabplan.online.path import PathLimits, ProgramPath, Segment, plan_blend, plan_stop
-from rehabplan.online.patient_sim import SimulatedPatient, SimulationLog, simulate
+from rehabplan.online.patient_sim import SimulationLog, simulate
 from rehabplan.online.scenarios import SCENARIOS, Kind, Scenario, SensorFault, make_scenario
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
 
