@@ -41,8 +41,8 @@ from rehabplan.online import (
     simulate,
 )
 from rehabplan.online.correction import min_norm_step, relaxed_hold_force
-from rehabplan.online.corrector import STOPPING
 from rehabplan.online.path import CHECK_POINTS, exact_range, within_limits
+from rehabplan.online.records import STOPPING
 from rehabplan.online.sweep import (
     ACTUAL_TOLERANCE_N,
     PERTURBATIONS,

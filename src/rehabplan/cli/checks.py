@@ -26,8 +26,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from rehabplan.io.program_folder import load_design
     from rehabplan.online import SCENARIOS, make_scenario, simulate
-    from rehabplan.online.corrector import STOPPING
     from rehabplan.online.output import write_simulation
+    from rehabplan.online.records import STOPPING
 
     if args.scenario not in SCENARIOS:
         raise ConfigError(

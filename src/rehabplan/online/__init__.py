@@ -16,13 +16,14 @@ from rehabplan.online.correction import (
     correct_force,
     relaxed_hold_force,
 )
-from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
+from rehabplan.online.corrector import Corrector
 from rehabplan.online.kinematics import FootKinematics, IKResult
 from rehabplan.online.knee_model import KneeShearModel, KneeState
 from rehabplan.online.knee_table import KneeTable
 from rehabplan.online.leg_dynamics import SimulatedPatient
 from rehabplan.online.path import PathLimits, ProgramPath, Segment, plan_blend, plan_stop
 from rehabplan.online.patient_sim import SimulationLog, simulate
+from rehabplan.online.records import Command, Event, Measurement, State
 from rehabplan.online.scenarios import SCENARIOS, Kind, Scenario, SensorFault, make_scenario
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
 

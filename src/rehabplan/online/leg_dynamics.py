@@ -35,9 +35,9 @@ from rehabplan.errors import ConfigError, ModelError
 from rehabplan.evaluation import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
-from rehabplan.online.corrector import Command
 from rehabplan.online.kinematics import FootFrame, FootKinematics
 from rehabplan.online.knee_model import KneeShearModel, KneeState
+from rehabplan.online.records import Command
 from rehabplan.online.settings import OnlineSettings, SimulationSettings
 from rehabplan.settings import Settings
 

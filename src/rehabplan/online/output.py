@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from rehabplan.io.files import atomic_directory
-from rehabplan.online.corrector import State
 from rehabplan.online.patient_sim import SimulationLog
+from rehabplan.online.records import State
 from rehabplan.units import DEG
 
 SHADES = {

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehabplan.model.schema import N_DOF
-from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State
+from rehabplan.online.corrector import Corrector
 from rehabplan.online.knee_model import KneeShearModel
 from rehabplan.online.leg_dynamics import (
     SimulatedPatient,
@@ -28,6 +28,7 @@ from rehabplan.online.leg_dynamics import (
     plan_joints,
     plate_moment,
 )
+from rehabplan.online.records import Command, Event, Measurement, State
 from rehabplan.online.scenarios import Scenario
 from rehabplan.online.settings import SimulationSettings
 from rehabplan.program import DesignedProgram

@@ -28,7 +28,7 @@ from enum import Enum
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.online.corrector import Measurement
+from rehabplan.online.records import Measurement
 
 
 class Kind(str, Enum):

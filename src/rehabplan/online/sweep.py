@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rehabplan.online.corrector import STOPPING, State
 from rehabplan.online.knee_model import KneeShearModel
 from rehabplan.online.knee_table import KneeTable
 from rehabplan.online.patient_sim import SimulationLog, simulate
+from rehabplan.online.records import STOPPING, State
 from rehabplan.online.scenarios import SCENARIOS, Kind, make_scenario
 from rehabplan.online.settings import SimulationSettings
 from rehabplan.program import DesignedProgram
