@@ -41,8 +41,8 @@ from rehabplan.online import (
     simulate,
 )
 from rehabplan.online.correction import min_norm_step, relaxed_hold_force
-from rehabplan.online.corrector import STOPPING
 from rehabplan.online.path import CHECK_POINTS, exact_range, within_limits
+from rehabplan.online.records import STOPPING
 from rehabplan.online.sweep import (
     ACTUAL_TOLERANCE_N,
     PERTURBATIONS,
@@ -822,7 +822,7 @@ def _newton_shear(program, log, k: int, forces: np.ndarray) -> np.ndarray:
 def test_simulated_knee_shear_obeys_newtons_law_with_every_load(
     program, knee, accounted, wanted
 ) -> None:
-    from rehabplan.online.patient_sim import actual_knee_state
+    from rehabplan.online.leg_dynamics import actual_knee_state
 
     model = program.model
     checked = 0
