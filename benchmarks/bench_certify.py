@@ -26,7 +26,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from rehabplan.evaluation import Context  # noqa: E402
+from rehabplan.evaluation.context import Context  # noqa: E402
 from rehabplan.io.program_folder import load_design  # noqa: E402
 from rehabplan.robot.safety import certify_samples  # noqa: E402
 from rehabplan.uncertainty.certificate import (  # noqa: E402

@@ -25,7 +25,9 @@ import reference_solver  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
 import rehabplan.robot.force_design as force_design  # noqa: E402  # noqa: E402
-from rehabplan.evaluation import Context, Evaluation, evaluate_plans  # noqa: E402  # noqa: E402
+from rehabplan.evaluation.context import Context  # noqa: E402  # noqa: E402
+from rehabplan.evaluation.plans import evaluate_plans  # noqa: E402  # noqa: E402
+from rehabplan.evaluation.records import Evaluation  # noqa: E402  # noqa: E402
 from rehabplan.exercise.plan import plan_space  # noqa: E402  # noqa: E402
 from rehabplan.search_grid import choose_search_grid  # noqa: E402
 from rehabplan.settings import Settings  # noqa: E402

@@ -53,7 +53,8 @@ def first(*names):
             pass
     raise ImportError(names)
 
-evaluation = first("rehabplan.evaluation", "rehabplan.evaluate")
+evaluation = first("rehabplan.evaluation.plans", "rehabplan.evaluation", "rehabplan.evaluate")
+Context = first("rehabplan.evaluation.context", "rehabplan.evaluation", "rehabplan.evaluate").Context
 plan_module = first("rehabplan.exercise.plan", "rehabplan.plan")
 from rehabplan.settings import Settings
 
@@ -78,11 +79,11 @@ for i, name in enumerate(space.names):  # gentle plans, most pass the path limit
     if name == "period_s":
         x[:, i] = rng.uniform(4.0, 10.0, 100)
 plans = space.plans(x)
-context = evaluation.Context.build(model, settings)
+context = Context.build(model, settings)
 coarse = settings.model_copy(
     update={"exercise": settings.exercise.model_copy(update={"samples_per_cycle": 64})}
 )
-search = evaluation.Context.build(model, coarse, least_squares=False)
+search = Context.build(model, coarse, least_squares=False)
 evaluation.evaluate_plans(plans, model, settings, context=context)  # warm the kernel's cache
 frames = np.random.default_rng(7)
 low, high = model.dof_ranges.T

@@ -42,7 +42,8 @@ import numpy as np  # noqa: E402
 import rehabplan as rp  # noqa: E402
 from rehabplan.cli import DEMO_SEED  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
-from rehabplan.evaluation import Evaluation, evaluate_plans  # noqa: E402
+from rehabplan.evaluation.plans import evaluate_plans  # noqa: E402
+from rehabplan.evaluation.records import Evaluation  # noqa: E402
 from rehabplan.online import SimulationSettings  # noqa: E402
 from rehabplan.online.sweep import (  # noqa: E402
     ACTUAL_TOLERANCE_N,

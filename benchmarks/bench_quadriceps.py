@@ -76,7 +76,7 @@ def run(label: str, settings: Settings, seed: int) -> dict:
 
 def program_floor(program) -> np.ndarray | None:
     """The activation floors the program was designed with."""
-    from rehabplan.evaluation import Context
+    from rehabplan.evaluation.context import Context
 
     return Context.build(program.model, program.settings).muscles.min_activation
 

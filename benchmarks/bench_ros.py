@@ -48,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
 import reference_paths  # noqa: E402
 from test_safety_export import hand_built_program  # noqa: E402
 
-from rehabplan.evaluation import Context  # noqa: E402
+from rehabplan.evaluation.context import Context  # noqa: E402
 from rehabplan.export.mcap_file import write_mcap  # noqa: E402
 from rehabplan.export.ros import MCAP_FILE, export_ros  # noqa: E402
 from rehabplan.export.ros_bag import TOPICS, RosStream, ros_streams  # noqa: E402

@@ -28,7 +28,9 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-from rehabplan.evaluation import Context, Evaluation, evaluate_plans  # noqa: E402
+from rehabplan.evaluation.context import Context  # noqa: E402
+from rehabplan.evaluation.plans import evaluate_plans  # noqa: E402
+from rehabplan.evaluation.records import Evaluation  # noqa: E402
 from rehabplan.exercise.plan import plan_space  # noqa: E402
 from rehabplan.model.leg import build_model  # noqa: E402
 from rehabplan.search_grid import E_errors, on_grid, shear_margin_N  # noqa: E402

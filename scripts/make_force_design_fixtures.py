@@ -35,7 +35,8 @@ import numpy as np
 
 import rehabplan as rp
 from rehabplan.designer import design
-from rehabplan.evaluation import Evaluation, evaluate
+from rehabplan.evaluation.plans import evaluate
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import Plan, plan_space
 from rehabplan.robot.force_design import Method, force_direction
 from rehabplan.settings import Settings, settings_from_dict

@@ -29,7 +29,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-from rehabplan.evaluation import Context  # noqa: E402
+from rehabplan.evaluation.context import Context  # noqa: E402
 from rehabplan.robot.force_design import solve_muscles  # noqa: E402
 from rehabplan.settings import Settings  # noqa: E402
 from rehabplan.units import DEG  # noqa: E402

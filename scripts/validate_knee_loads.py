@@ -12,7 +12,7 @@ stated:
    slackens the hamstrings).  Two loads: the leg's weight alone, and the resistance that makes the
    tibiofemoral compression at 90° equal to the peak Wilk et al. (1996) measured for their
    12-RM knee extension (4598 N at 90°), so that the shear can be compared at a published load.
-2. **Supine straight-leg raise** (paper V.C, :func:`~rehabplan.evaluation.evaluate_conventional`),
+2. **Supine straight-leg raise** (paper V.C, :func:`~rehabplan.evaluation.conventional.evaluate_conventional`),
    with the paper's recruitment and with the knee co-contraction floor
    (``muscles.recruitment = "co_contraction"``).
 
@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 import rehabplan as rp
-from rehabplan.evaluation import evaluate_conventional
+from rehabplan.evaluation.conventional import evaluate_conventional
 from rehabplan.muscles.distribution import distribute_forces
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.units import DEG

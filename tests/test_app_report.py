@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import rehabplan as rp
-from rehabplan.evaluation import evaluate_conventional
+from rehabplan.evaluation.conventional import evaluate_conventional
 from rehabplan.program import Program
 from rehabplan.report import render_report
 from rehabplan.report.animation import animation_data, animation_script

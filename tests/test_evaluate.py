@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import rehabplan as rp
-from rehabplan.evaluation import conventional_hip_top, evaluate_conventional
+from rehabplan.evaluation.conventional import conventional_hip_top, evaluate_conventional
 from rehabplan.settings import ExerciseSettings, Settings
 from rehabplan.units import DEG
 
@@ -87,7 +87,9 @@ def _at(settings: Settings, samples: int) -> Settings:
 def test_torque_rate_is_that_of_the_sampled_torques_in_the_limit(standard_model) -> None:
     # E_tau by Gauss-Legendre on the smooth pieces against the spectral (Parseval) sum of the
     # inverse-dynamics torques under F_ext,0 on a 4096-sample grid (error ~1/N from the kinks)
-    from rehabplan.evaluation import Context, _cycle_of, _motion, torque_rate_indices
+    from rehabplan.evaluation.context import Context, motion
+    from rehabplan.evaluation.plans import _cycle_of
+    from rehabplan.evaluation.torque_rate import torque_rate_indices
     from rehabplan.robot.force_design import force_direction
 
     settings = Settings()
@@ -97,7 +99,7 @@ def test_torque_rate_is_that_of_the_sampled_torques_in_the_limit(standard_model)
     cycle = _cycle_of(plans, dense)
     force = np.stack([p.force_N * force_direction(p.force_rz, p.force_ry) for p in plans])
     got = torque_rate_indices(cycle, force, dense)
-    t, (q, qd, qdd, _) = _motion(cycle, dense)
+    t, (q, qd, qdd, _) = motion(cycle, dense)
     for i, plan in enumerate(plans):
         tau = standard_model.inverse_dynamics(
             q[i], qd[i], qdd[i], f_ext=np.repeat(force[i : i + 1], t.shape[1], axis=0)
@@ -111,7 +113,8 @@ def test_torque_rate_is_that_of_the_sampled_torques_in_the_limit(standard_model)
 def test_search_grid_e_agrees_with_the_dense_grid_on_feasible_plans(standard_model) -> None:
     # the search's 60 samples and the program's 200 give the same E (within 1 %) for every
     # random plan feasible on both grids; E_theta and E_tau do not depend on the grid at all
-    from rehabplan.evaluation import Evaluation, evaluate_plans
+    from rehabplan.evaluation.plans import evaluate_plans
+    from rehabplan.evaluation.records import Evaluation
 
     settings = Settings()
     space, x = _random_plans(standard_model, settings, 60, seed=11)
@@ -134,7 +137,8 @@ def test_a_rejected_plans_violation_is_normalised_by_each_limits_own_scale(
 ) -> None:
     """Too high and too fast: the violation sum divides each excess by the scale its limit
     carries (1 rad for the angle, the speed limit for the speed), whatever the names."""
-    from rehabplan.evaluation import Rejection, evaluate_plans
+    from rehabplan.evaluation.plans import evaluate_plans
+    from rehabplan.evaluation.records import Rejection
     from rehabplan.exercise.plan import Plan
 
     settings = Settings()

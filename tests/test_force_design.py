@@ -27,7 +27,9 @@ from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
 
 import rehabplan as rp
-from rehabplan.evaluation import Context, Evaluation, Rejection, evaluate, evaluate_plans
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate, evaluate_plans
+from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, plan_space
 from rehabplan.model.leg import MotionAnalysis
 from rehabplan.robot.force_design import (

@@ -46,7 +46,7 @@ def test_the_public_api_is_at_the_top_level() -> None:
     for name in rp.__all__:
         assert getattr(rp, name) is not None, name
     from rehabplan.designer import design
-    from rehabplan.evaluation import evaluate
+    from rehabplan.evaluation.plans import evaluate
 
     assert rp.design is design and rp.evaluate is evaluate
     with pytest.raises(AttributeError, match="no attribute 'desing'"):

@@ -14,7 +14,8 @@ from test_distribution import GROUPS, leg_problems
 from test_force_design import PAPER_PLAN
 
 import rehabplan as rp
-from rehabplan.evaluation import Context, evaluate
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate
 from rehabplan.muscles import TOLERANCES, distribute_forces, distribution
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
 from rehabplan.robot.force_design import force_direction, shear_jacobian, solve_muscles

@@ -20,7 +20,8 @@ from hypothesis import strategies as st
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.designer import design
-from rehabplan.evaluation import Context, evaluate
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.online import (
     SCENARIOS,

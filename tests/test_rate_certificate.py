@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from test_safety_export import make_design_folder
 
-from rehabplan.evaluation import Context
+from rehabplan.evaluation.context import Context
 from rehabplan.io.program_folder import LoadedDesign, load_design
 from rehabplan.robot.program import RATE_RANGE_HZ, export_robot
 from rehabplan.robot.rate_certificate import (

@@ -10,7 +10,8 @@ import pytest
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Context, evaluate_plans
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate_plans
 from rehabplan.exercise.plan import plan_space
 from rehabplan.muscles.recruitment import (
     KNEE_CO_CONTRACTION,

@@ -18,7 +18,8 @@ from matplotlib.quiver import Quiver
 import rehabplan as rp
 from rehabplan.designer import design
 from rehabplan.errors import ModelError, RehabPlanError
-from rehabplan.evaluation import Evaluation, conventional_hip_top, evaluate_conventional
+from rehabplan.evaluation.conventional import conventional_hip_top, evaluate_conventional
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.program import Program
 from rehabplan.report import (
     comparison_figure,

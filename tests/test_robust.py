@@ -14,7 +14,8 @@ import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.designer import design
 from rehabplan.errors import ConfigError, InfeasibleError
-from rehabplan.evaluation import Evaluation, evaluate
+from rehabplan.evaluation.plans import evaluate
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.uncertainty.robust import NOMINAL_FIRST, SCENARIO_STREAM, Scenarios
 from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads

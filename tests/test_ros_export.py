@@ -18,7 +18,7 @@ from test_safety_export import make_design_folder
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Context
+from rehabplan.evaluation.context import Context
 from rehabplan.export.ros import MCAP_FILE, URDF_FILE, export_ros, write_simulation_mcap
 from rehabplan.export.ros_bag import SIMULATION_TOPICS, TOPICS
 from rehabplan.export.ros_cdr import CdrBatch

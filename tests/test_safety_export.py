@@ -16,7 +16,9 @@ import pytest
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError, ModelError, SafetyError
-from rehabplan.evaluation import Context, evaluate_conventional, evaluate_plans
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.conventional import evaluate_conventional
+from rehabplan.evaluation.plans import evaluate_plans
 from rehabplan.exercise.limits import Constraint, check_limits
 from rehabplan.exercise.plan import Plan
 from rehabplan.io.outputs import write_program_outputs

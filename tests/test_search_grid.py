@@ -10,7 +10,9 @@ import pytest
 import rehabplan as rp
 from rehabplan.designer import design_problem
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Context, Evaluation, evaluate_plans
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate_plans
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import plan_space
 from rehabplan.model.leg import build_model
 from rehabplan.search import CMAES, MaxEvaluations, search

@@ -15,7 +15,7 @@ from uncertainty_setup import OFF, PATIENT, small_plan
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Context
+from rehabplan.evaluation.context import Context
 from rehabplan.model.passive import PASSIVE_KEYS
 from rehabplan.robot.certificate import Envelope
 from rehabplan.robot.resampling import program_samples, sample_times

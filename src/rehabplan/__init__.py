@@ -25,15 +25,16 @@ __version__ = "0.1.0"
 
 if TYPE_CHECKING:
     from rehabplan.designer import design
-    from rehabplan.evaluation import Evaluation, evaluate
+    from rehabplan.evaluation.plans import evaluate
+    from rehabplan.evaluation.records import Evaluation
     from rehabplan.io.program_folder import LoadedDesign, load_design
     from rehabplan.program import Program
     from rehabplan.settings import Settings
 
 _LAZY = {
     "design": "rehabplan.designer",
-    "Evaluation": "rehabplan.evaluation",
-    "evaluate": "rehabplan.evaluation",
+    "Evaluation": "rehabplan.evaluation.records",
+    "evaluate": "rehabplan.evaluation.plans",
     "LoadedDesign": "rehabplan.io.program_folder",
     "load_design": "rehabplan.io.program_folder",
     "Program": "rehabplan.program",

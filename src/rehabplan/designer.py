@@ -31,13 +31,10 @@ import numpy as np
 from rehabplan.config import Patient
 from rehabplan.design_evidence import convergence, search_evidence
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
-from rehabplan.evaluation import (
-    Context,
-    Evaluation,
-    Rejection,
-    evaluate_conventional,
-    evaluate_plans,
-)
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.conventional import evaluate_conventional
+from rehabplan.evaluation.plans import evaluate_plans
+from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, PlanSpace, plan_space
 from rehabplan.model.leg import LegModel, build_model
 from rehabplan.program import Program

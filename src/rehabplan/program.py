@@ -11,7 +11,7 @@ import numpy as np
 from rehabplan import __version__
 from rehabplan.config import Patient
 from rehabplan.errors import ModelError
-from rehabplan.evaluation import Evaluation
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.search import SearchResult
 from rehabplan.settings import QUADRICEPS, Settings

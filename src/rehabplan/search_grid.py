@@ -36,7 +36,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rehabplan.evaluation import Context, Evaluation, evaluate_plans
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate_plans
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import plan_space
 from rehabplan.model.leg import LegModel
 from rehabplan.settings import Settings

@@ -58,7 +58,7 @@ import numpy as np
 
 from rehabplan import __version__
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.evaluation import Context
+from rehabplan.evaluation.context import Context
 from rehabplan.export.ros_bag import SIMULATION_TOPICS, TOPICS, RosStream, write_mcap
 from rehabplan.export.urdf import build_urdf
 from rehabplan.io.files import atomic_directory

@@ -21,7 +21,9 @@ from typing import Any
 from rehabplan import __version__
 from rehabplan.config import Patient
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Evaluation, Rejection, evaluate_conventional, evaluate_plans
+from rehabplan.evaluation.conventional import evaluate_conventional
+from rehabplan.evaluation.plans import evaluate_plans
+from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, plan_space
 from rehabplan.model.leg import LegModel, build_model
 from rehabplan.program import SCHEMA_VERSION, Program

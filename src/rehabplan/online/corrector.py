@@ -64,7 +64,7 @@ from enum import Enum
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Evaluation
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import effective_rom
 from rehabplan.model.schema import N_DOF
 from rehabplan.online.correction import HoldForce, correct_force, relaxed_hold_force

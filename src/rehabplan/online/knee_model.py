@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from rehabplan.errors import ModelError
-from rehabplan.evaluation import Context
+from rehabplan.evaluation.context import Context
 from rehabplan.model.hill import (
     force_velocity,
 )

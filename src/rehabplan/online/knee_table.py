@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Evaluation
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.model.hill import (
     V_MAX,
     active_force_length,

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.evaluation import Evaluation
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
 from rehabplan.online.corrector import Command, Corrector, Event, Measurement, State

@@ -17,7 +17,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Evaluation
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.program import Program
 from rehabplan.settings import Settings

@@ -23,7 +23,7 @@ from rehabplan.units import DEG
 
 RESIDUAL_TOLERANCE_N_M = 1e-6
 """Largest torque (norm over DOFs, N·m) the muscles may leave unbalanced: rounding level, the
-threshold :mod:`rehabplan.evaluation` uses for its ``muscle_torque_residual_N_m`` margin."""
+threshold :mod:`rehabplan.evaluation.plans` uses for its ``muscle_torque_residual_N_m`` margin."""
 
 
 FILE_POSITION_TOLERANCE_M = 1e-6

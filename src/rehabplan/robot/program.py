@@ -25,7 +25,7 @@ import numpy as np
 
 from rehabplan import __version__
 from rehabplan.errors import ConfigError, SafetyError
-from rehabplan.evaluation import Context
+from rehabplan.evaluation.context import Context
 from rehabplan.io.files import atomic_directory, write_csv, write_json
 from rehabplan.io.program_folder import PROGRAM_FILE, ROBOT_CSV_FILE, ROBOT_JSON_FILE, LoadedDesign
 from rehabplan.robot.base_pose import DEFAULT_BASE_POSE, PELVIS_FRAME, BasePose

@@ -48,7 +48,8 @@ from typing import Any
 import numpy as np
 
 from rehabplan.errors import ModelError
-from rehabplan.evaluation import Context, Evaluation
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import Plan
 from rehabplan.model.leg import LegModel
 from rehabplan.robot.certificate import Certificate, Envelope, limit_check

@@ -14,7 +14,8 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.evaluation import Context, Evaluation
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import Plan
 from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle
 from rehabplan.model.schema import N_DOF

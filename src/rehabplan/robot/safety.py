@@ -40,7 +40,8 @@ from __future__ import annotations
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import TORQUE_SCALE_N_M, Context
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import TORQUE_SCALE_N_M
 from rehabplan.exercise.limits import ANGLE_SCALE_RAD
 from rehabplan.exercise.plan import Plan
 from rehabplan.model.leg import LegModel, MotionGeometry

@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import beta, norm
 
 from rehabplan.errors import ConfigError, RehabPlanError
-from rehabplan.evaluation import Context
+from rehabplan.evaluation.context import Context
 from rehabplan.io.program_folder import LoadedDesign
 from rehabplan.model.leg import LegModel, MotionGeometry
 from rehabplan.robot.certificate import Envelope

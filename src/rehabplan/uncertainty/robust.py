@@ -6,7 +6,7 @@ stream 1 of the design's seed: common to all plans, and independent of the certi
 0).  On each scenario the static optimisation is solved again under the plan's force; the
 scenario's violation sums the normalised excess of its peak knee shear over the limit less
 ``[robust] margin_N``, of its unbalanced torque and of its reserve torques (the units of
-:func:`rehabplan.evaluation.evaluate_plans`).  A scenario the muscles cannot balance therefore
+:func:`rehabplan.evaluation.plans.evaluate_plans`).  A scenario the muscles cannot balance therefore
 counts against the plan, as it does in the certificate.  The plan's robust violation is the
 :attr:`Scenarios.required`-th smallest scenario violation: zero when at least
 ``ceil(quantile · K)`` scenarios (all K without ``quantile``) keep every limit (the shear
@@ -24,7 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rehabplan.evaluation import TORQUE_SCALE_N_M, Context, Evaluation, Rejection
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import TORQUE_SCALE_N_M
+from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.model.leg import LegModel
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.settings import Settings
