@@ -31,7 +31,7 @@ from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.plans import evaluate, evaluate_plans
 from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, plan_space
-from rehabplan.model.leg import MotionAnalysis
+from rehabplan.model.analysis import MotionAnalysis
 from rehabplan.robot.force_design import (
     Method,
     MuscleModel,

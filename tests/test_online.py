@@ -796,8 +796,8 @@ def _newton_shear(program, log, k: int, forces: np.ndarray) -> np.ndarray:
     """Knee shear (2,) N at step k by Newton's law on tibia + foot: the centres of mass'
     accelerations by second differences of their simulated positions (independent of the
     model's acceleration formulas), the robot's applied force, gravity and the muscles' pulls."""
+    from rehabplan.model.analysis import split_knee_load
     from rehabplan.model.kinematics import points_world
-    from rehabplan.model.leg import split_knee_load
 
     model, s = program.model, program.settings
     joints = [model.dof_names.index(j) for j in log.joints]

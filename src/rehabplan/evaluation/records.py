@@ -9,7 +9,7 @@ import numpy as np
 from rehabplan.exercise.limits import Constraint
 from rehabplan.exercise.plan import Plan
 from rehabplan.exercise.quintic import QuinticCycle
-from rehabplan.model.leg import KneeLoad
+from rehabplan.model.analysis import KneeLoad
 from rehabplan.robot.force_design import ForceDesign
 
 

@@ -22,7 +22,7 @@ model instead:
   the dual Newton ascent of :func:`~rehabplan.muscles.distribute_forces`) warm-started from the
   previous step's multipliers (the problem is strictly convex, so its optimum is unique and
   equals :func:`~rehabplan.robot.force_design.solve_muscles`'s; the tests compare them).  The knee
-  reaction is then that of :meth:`~rehabplan.model.leg.MotionAnalysis.knee_load`.
+  reaction is then that of :meth:`~rehabplan.model.analysis.MotionAnalysis.knee_load`.
 
 The shear's slope with respect to the robot's force follows from the optimisation's sensitivity
 (implicit differentiation of its KKT conditions), so it includes the muscles' response to the
@@ -114,7 +114,7 @@ class KneeState:
     ----------
     shear_N : numpy.ndarray
         (2,) shear on the tibia, antero-posterior and medio-lateral, as
-        :attr:`~rehabplan.model.leg.KneeLoad.shear_N` (N).
+        :attr:`~rehabplan.model.analysis.KneeLoad.shear_N` (N).
     muscle_forces_N : numpy.ndarray
         (M,) actuator tensions (N).
     warm_start : numpy.ndarray

@@ -1,6 +1,6 @@
 """The robot's force at the foot: direction, the paper's eq. 7 update and an exact fallback.
 
-Given a motion (its :class:`~rehabplan.model.leg.MotionAnalysis`) and an initial force
+Given a motion (its :class:`~rehabplan.model.analysis.MotionAnalysis`) and an initial force
 F_ext,0 (constant in the robot base frame, here the pelvis frame), every frame whose knee shear
 ‖F_τ‖ exceeds the target (limit − margin) is corrected, all frames at once:
 
@@ -37,7 +37,7 @@ from enum import IntEnum
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.model.leg import KneeLoad, MotionAnalysis
+from rehabplan.model.analysis import KneeLoad, MotionAnalysis
 from rehabplan.muscles import ForceDistribution, distribute_forces
 from rehabplan.muscles.reserves import Reserves
 

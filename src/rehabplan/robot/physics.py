@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehabplan.evaluation.context import Context
-from rehabplan.model.leg import MotionGeometry
+from rehabplan.model.analysis import MotionGeometry
 from rehabplan.robot.force_design import solve_muscles
 from rehabplan.robot.resampling import ProgramSamples
 

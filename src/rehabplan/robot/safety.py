@@ -44,7 +44,8 @@ from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.plans import TORQUE_SCALE_N_M
 from rehabplan.exercise.limits import ANGLE_SCALE_RAD
 from rehabplan.exercise.plan import Plan
-from rehabplan.model.leg import LegModel, MotionGeometry
+from rehabplan.model.analysis import MotionGeometry
+from rehabplan.model.leg import LegModel
 from rehabplan.robot.certificate import (
     FILE_POSITION_TOLERANCE_M,
     FILE_VELOCITY_TOLERANCE_M_S,

@@ -28,7 +28,8 @@ from scipy.stats import beta, norm
 from rehabplan.errors import ConfigError, RehabPlanError
 from rehabplan.evaluation.context import Context
 from rehabplan.io.program_folder import LoadedDesign
-from rehabplan.model.leg import LegModel, MotionGeometry
+from rehabplan.model.analysis import MotionGeometry
+from rehabplan.model.leg import LegModel
 from rehabplan.robot.certificate import Envelope
 from rehabplan.robot.program import program_force
 from rehabplan.robot.resampling import ProgramSamples, program_samples, sample_times
