@@ -37,7 +37,7 @@ import rehabplan as rp  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
 from rehabplan.evaluation.context import Context  # noqa: E402
 from rehabplan.online import Corrector, KneeShearModel, KneeTable, Measurement  # noqa: E402
-from rehabplan.robot.force_design import solve_muscles  # noqa: E402
+from rehabplan.robot.muscle_solve import solve_muscles  # noqa: E402
 from rehabplan.settings import settings_from_dict  # noqa: E402
 from rehabplan.units import DEG  # noqa: E402
 

@@ -38,7 +38,8 @@ from rehabplan.designer import design
 from rehabplan.evaluation.plans import evaluate
 from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import Plan, plan_space
-from rehabplan.robot.force_design import Method, force_direction
+from rehabplan.robot.force_design import Method
+from rehabplan.robot.force_direction import force_direction
 from rehabplan.settings import Settings, settings_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
 from rehabplan.evaluation.context import Context  # noqa: E402
-from rehabplan.robot.force_design import solve_muscles  # noqa: E402
+from rehabplan.robot.muscle_solve import solve_muscles  # noqa: E402
 from rehabplan.settings import Settings  # noqa: E402
 from rehabplan.units import DEG  # noqa: E402
 

@@ -90,7 +90,7 @@ def test_torque_rate_is_that_of_the_sampled_torques_in_the_limit(standard_model)
     from rehabplan.evaluation.context import Context, motion
     from rehabplan.evaluation.plans import _cycle_of
     from rehabplan.evaluation.torque_rate import torque_rate_indices
-    from rehabplan.robot.force_design import force_direction
+    from rehabplan.robot.force_direction import force_direction
 
     settings = Settings()
     space, x = _random_plans(standard_model, settings, 4, seed=3)

@@ -32,14 +32,9 @@ from rehabplan.evaluation.plans import evaluate, evaluate_plans
 from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, plan_space
 from rehabplan.model.analysis import MotionAnalysis
-from rehabplan.robot.force_design import (
-    Method,
-    MuscleModel,
-    design_force,
-    force_direction,
-    shear_jacobian,
-    solve_muscles,
-)
+from rehabplan.robot.force_design import Method, design_force, shear_jacobian
+from rehabplan.robot.force_direction import force_direction
+from rehabplan.robot.muscle_solve import MuscleModel, solve_muscles
 from rehabplan.settings import Settings, settings_from_dict
 
 FIXTURE = Path(__file__).parent / "fixtures" / "force_design_plans.json"

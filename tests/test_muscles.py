@@ -18,7 +18,9 @@ from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.plans import evaluate
 from rehabplan.muscles import TOLERANCES, distribute_forces, distribution
 from rehabplan.muscles.reserves import RESERVE_AREA_M2_PER_N_M, Reserves
-from rehabplan.robot.force_design import force_direction, shear_jacobian, solve_muscles
+from rehabplan.robot.force_design import shear_jacobian
+from rehabplan.robot.force_direction import force_direction
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import Settings
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))

@@ -51,7 +51,7 @@ from rehabplan.online.sweep import (
     settled_steps,
     verdict,
 )
-from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
 

@@ -20,7 +20,7 @@ from rehabplan.muscles.recruitment import (
     raise_lower_bounds,
 )
 from rehabplan.presets import available, load_preset, merge, preset_values
-from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.units import DEG
 

@@ -26,7 +26,7 @@ from rehabplan.io.program_folder import LoadedDesign, load_design
 from rehabplan.program import Program
 from rehabplan.robot.base_pose import BasePose
 from rehabplan.robot.certificate import ContinuityLimits, Envelope, require_safe
-from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.robot.program import (
     COLUMNS,
     CSV_FILE,

@@ -14,7 +14,7 @@ from rehabplan.exercise.quintic import QuinticCycle, uniform_grid
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
 from rehabplan.muscles.recruitment import activation_floors
-from rehabplan.robot.force_design import MuscleModel
+from rehabplan.robot.muscle_solve import MuscleModel
 from rehabplan.settings import Settings
 from rehabplan.units import DEG
 
@@ -36,7 +36,7 @@ class Context:
         """Check the settings against the model and derive the fixed inputs.
 
         ``least_squares=False`` (for searches) stops the static optimisation of a frame at the
-        proof that it is infeasible (:class:`~rehabplan.robot.force_design.MuscleModel`): a plan's
+        proof that it is infeasible (:class:`~rehabplan.robot.muscle_solve.MuscleModel`): a plan's
         feasibility is unchanged, the residual of an infeasible one is then an upper bound."""
         rom = effective_rom(model, settings)
         posture = np.array(settings.exercise.posture_rad())

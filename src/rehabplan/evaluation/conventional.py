@@ -12,7 +12,8 @@ from rehabplan.exercise.conventional import crook_lying_hip_flexion, straight_le
 from rehabplan.exercise.limits import check_limits
 from rehabplan.exercise.quintic import QuinticCycle
 from rehabplan.model.leg import LegModel
-from rehabplan.robot.force_design import ForceDesign, solve_muscles
+from rehabplan.robot.force_design import ForceDesign
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import Settings
 from rehabplan.units import DEG
 

@@ -22,7 +22,9 @@ from rehabplan.exercise.plan import Plan
 from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
-from rehabplan.robot.force_design import design_force, force_direction, torque_capacity_excess
+from rehabplan.robot.force_design import design_force
+from rehabplan.robot.force_direction import force_direction
+from rehabplan.robot.muscle_solve import torque_capacity_excess
 from rehabplan.settings import Settings
 
 TORQUE_SCALE_N_M = 10.0

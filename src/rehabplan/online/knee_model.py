@@ -21,7 +21,7 @@ model instead:
   the one frame by the package's compiled kernel (:func:`rehabplan.muscles.kernel.solve_frame`,
   the dual Newton ascent of :func:`~rehabplan.muscles.distribute_forces`) warm-started from the
   previous step's multipliers (the problem is strictly convex, so its optimum is unique and
-  equals :func:`~rehabplan.robot.force_design.solve_muscles`'s; the tests compare them).  The knee
+  equals :func:`~rehabplan.robot.muscle_solve.solve_muscles`'s; the tests compare them).  The knee
   reaction is then that of :meth:`~rehabplan.model.analysis.MotionAnalysis.knee_load`.
 
 The shear's slope with respect to the robot's force follows from the optimisation's sensitivity

@@ -1,4 +1,6 @@
-"""The robot's force at the foot: direction, the paper's eq. 7 update and an exact fallback.
+"""The robot's force at the foot, designed per frame: the paper's eq. 7 update and an exact
+fallback (the force's direction is in :mod:`~rehabplan.robot.force_direction`, the static
+optimisation in :mod:`~rehabplan.robot.muscle_solve`).
 
 Given a motion (its :class:`~rehabplan.model.analysis.MotionAnalysis`) and an initial force
 F_ext,0 (constant in the robot base frame, here the pelvis frame), every frame whose knee shear
@@ -24,9 +26,6 @@ F_ext,0 (constant in the robot base frame, here the pelvis frame), every frame w
 3. Frames where neither reaches the target (a rejected Newton step ends the frame's search),
    where the force would exceed the robot's maximum, or where the muscles cannot balance the
    torques are reported infeasible with the smallest shear reached; nothing is clipped.
-
-:func:`initial_force_direction` implements the paper's other rule: choose F_ext,0's direction
-(rotations of the base frame about z then y) to minimise the cycle-mean of ‖F_τ‖/‖F_i‖.
 """
 
 from __future__ import annotations
@@ -38,8 +37,7 @@ import numpy as np
 
 from rehabplan.errors import ConfigError
 from rehabplan.model.analysis import KneeLoad, MotionAnalysis
-from rehabplan.muscles import ForceDistribution, distribute_forces
-from rehabplan.muscles.reserves import Reserves
+from rehabplan.robot.muscle_solve import MuscleModel, MuscleSolution, solve_muscles
 
 
 class Method(IntEnum):
@@ -49,90 +47,6 @@ class Method(IntEnum):
     EQ7 = 1  # the paper's eq. 7 update converged
     EXACT = 2  # the exact affine fallback converged
     FAILED = 3  # no admissible force found
-
-
-@dataclass(frozen=True)
-class MuscleModel:
-    """What the static optimisation needs besides the motion.
-
-    Attributes
-    ----------
-    pcsa : numpy.ndarray
-        (M,) PCSA (m²).
-    groups : numpy.ndarray or None
-        (M,) excitation group of each actuator.
-    reserve_dofs : tuple[int, ...]
-        DOFs given a reserve actuator (a pure torque, both signs), for held DOFs the muscle
-        set cannot balance on its own (the ankle's secondary rotations, held by ligaments).
-    reserve_max_N_m : float
-        Bound on each reserve torque (N·m).
-    least_squares : bool
-        Solve infeasible frames to their least-squares forces (``True``), or stop at the proof
-        that they are infeasible (``False``, for searches; see
-        :func:`~rehabplan.muscles.distribute_forces`).
-    min_activation : numpy.ndarray or None
-        (M,) activation floor of each actuator, which raises its lower force bound
-        (:mod:`rehabplan.muscles.recruitment`); ``None`` for the paper's criterion.
-    """
-
-    pcsa: np.ndarray
-    groups: np.ndarray | None
-    reserve_dofs: tuple[int, ...] = ()
-    reserve_max_N_m: float = 0.0
-    least_squares: bool = True
-    min_activation: np.ndarray | None = None
-
-    def reserves(self, n_dof: int) -> Reserves:
-        """The reserve actuators of an ``n_dof``-DOF model."""
-        return Reserves(self.reserve_dofs, self.reserve_max_N_m, n_dof)
-
-    def problem(
-        self, analysis: MotionAnalysis
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """Moment arms (N, 7, A) (m), force bounds (N, A) (N), PCSA (A,) (m²) and groups of
-        ``analysis``'s frames with the reserves appended and the activation floors applied
-        (:meth:`~rehabplan.muscles.reserves.Reserves.extend`): what the solve and its
-        sensitivity both take."""
-        return self.reserves(analysis.moment_arms.shape[1]).extend(
-            analysis.moment_arms,
-            analysis.f_min,
-            analysis.f_max,
-            self.pcsa,
-            self.groups,
-            floors=self.min_activation,
-        )
-
-
-@dataclass(frozen=True)
-class MuscleSolution:
-    """Static-optimisation result with reserve actuators split off.
-
-    Attributes
-    ----------
-    forces : numpy.ndarray
-        (N, M) actuator tensions (N).
-    reserve_torque : numpy.ndarray
-        (N, 7) torque supplied by reserve actuators (N·m); zero on DOFs without one.
-    residual_torque : numpy.ndarray
-        (N, 7) torque that neither muscles nor reserves could supply (N·m).
-    feasible : numpy.ndarray
-        (N,) the torques were met exactly.
-    multipliers : numpy.ndarray
-        (N, 7) torque multipliers of the static optimisation
-        (:attr:`~rehabplan.muscles.ForceDistribution.multipliers`), the warm start of a
-        nearby solve.
-    excitation : numpy.ndarray
-        (N, G) excitation of each group, muscles' then reserves'
-        (:attr:`~rehabplan.muscles.ForceDistribution.excitation`): its active set gives the
-        solution's sensitivity (:func:`shear_jacobian`).
-    """
-
-    forces: np.ndarray
-    reserve_torque: np.ndarray
-    residual_torque: np.ndarray
-    feasible: np.ndarray
-    multipliers: np.ndarray
-    excitation: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -181,67 +95,6 @@ class ForceDesign:
             force_margin_N=self.force_margin_N[rows],
             feasible=self.feasible[rows],
         )
-
-
-def torque_capacity_excess(
-    analysis: MotionAnalysis, muscles: MuscleModel, f_ext: np.ndarray
-) -> np.ndarray:
-    """(N,) largest amount (N·m) by which a DOF's required muscle torque lies outside the box
-    the actuators could reach if each DOF were alone (sum over actuators of the extreme torque
-    within its bounds, plus the reserve).  Positive means the frame is certainly infeasible;
-    zero does not prove it feasible."""
-    tau = analysis.muscle_torques(f_ext)
-    low_part = analysis.moment_arms * analysis.f_min[:, None, :]
-    high_part = analysis.moment_arms * analysis.f_max[:, None, :]
-    low = np.minimum(low_part, high_part).sum(axis=2)
-    high = np.maximum(low_part, high_part).sum(axis=2)
-    reserve = np.zeros(tau.shape[1])
-    reserve[list(muscles.reserve_dofs)] = muscles.reserve_max_N_m
-    return np.maximum(np.maximum(low - reserve - tau, tau - high - reserve), 0.0).max(axis=1)
-
-
-def force_direction(rz: np.ndarray | float, ry: np.ndarray | float) -> np.ndarray:
-    """Unit vector(s) (..., 3): the base x axis rotated about z by ``rz`` then about y by ``ry`` (rad)."""
-    rz, ry = np.asarray(rz, dtype=float), np.asarray(ry, dtype=float)
-    return np.stack([np.cos(rz) * np.cos(ry), np.sin(rz) * np.cos(ry), -np.sin(ry)], axis=-1)
-
-
-def solve_muscles(
-    analysis: MotionAnalysis,
-    muscles: MuscleModel,
-    f_ext: np.ndarray,
-    *,
-    start: np.ndarray | None = None,
-    trajectory: bool = False,
-) -> MuscleSolution:
-    """Muscle forces (and reserve torques) balancing the motion under the robot force ``f_ext`` (N, 3).
-
-    ``start`` (N, 7), the multipliers of a nearby solve, and ``trajectory`` (the frames are
-    consecutive samples of motions) only speed the solve up (see
-    :func:`~rehabplan.muscles.distribute_forces`)."""
-    n, n_dof, m = analysis.moment_arms.shape
-    reserves = muscles.reserves(n_dof)
-    arms, f_min, f_max, pcsa, groups = muscles.problem(analysis)
-    dist: ForceDistribution = distribute_forces(
-        arms,
-        analysis.muscle_torques(f_ext),
-        pcsa,
-        f_min,
-        f_max,
-        groups=groups,
-        initial_multipliers=start,
-        trajectory=trajectory,
-        least_squares=muscles.least_squares,
-    )
-    reserve = dist.forces[:, m:] @ reserves.arms.T if reserves.count else np.zeros((n, n_dof))
-    return MuscleSolution(
-        forces=dist.forces[:, :m],
-        reserve_torque=reserve,
-        residual_torque=dist.residual_torque,
-        feasible=dist.feasible,
-        multipliers=dist.multipliers,
-        excitation=dist.excitation,
-    )
 
 
 def _shear_vector(analysis: MotionAnalysis, knee: KneeLoad) -> np.ndarray:
@@ -469,44 +322,3 @@ def _put_solution(
     for whole, f in zip(arrays, fields(MuscleSolution), strict=True):
         whole[rows] = getattr(part, f.name)
     return MuscleSolution(*arrays)
-
-
-def initial_force_direction(
-    analysis: MotionAnalysis, muscles: MuscleModel, magnitude_N: float, *, grid: int = 12
-) -> tuple[float, float]:
-    """Rotations (rz, ry) (rad) of a constant force of ``magnitude_N`` that minimise the
-    cycle-mean of ‖F_τ‖/‖F_i‖ (the paper's direction rule), on a grid of ``grid`` × ``grid/2``
-    directions evaluated in one batch, then refined once on a finer local grid."""
-    if not magnitude_N > 0.0:
-        raise ConfigError(f"magnitude_N: must be > 0 N, got {magnitude_N!r}")
-
-    def ratio(rz: np.ndarray, ry: np.ndarray) -> np.ndarray:
-        n = analysis.n_frames
-        d = force_direction(rz, ry)  # (D, 3)
-        stacked = _repeat(analysis, d.shape[0])
-        force = np.repeat(d * magnitude_N, n, axis=0)
-        dist = solve_muscles(stacked, muscles, force)
-        knee = stacked.knee_load(dist.forces, force)
-        total = np.linalg.norm(knee.force_N, axis=1)
-        return (
-            (knee.shear_magnitude_N / np.where(total > 0, total, 1.0))
-            .reshape(d.shape[0], n)
-            .mean(axis=1)
-        )
-
-    rz_grid, ry_grid = np.meshgrid(
-        np.linspace(-np.pi, np.pi, grid, endpoint=False),
-        np.linspace(-np.pi / 2, np.pi / 2, grid // 2 + 1),
-    )
-    rz, ry = rz_grid.ravel(), ry_grid.ravel()
-    best = int(np.argmin(ratio(rz, ry)))
-    step_z, step_y = 2 * np.pi / grid, np.pi / (grid // 2)
-    fz, fy = np.meshgrid(np.linspace(-step_z, step_z, 5), np.linspace(-step_y, step_y, 5))
-    rz2, ry2 = (rz[best] + fz).ravel(), np.clip(ry[best] + fy, -np.pi / 2, np.pi / 2).ravel()
-    best2 = int(np.argmin(ratio(rz2, ry2)))
-    return float(rz2[best2]), float(ry2[best2])
-
-
-def _repeat(analysis: MotionAnalysis, copies: int) -> MotionAnalysis:
-    """The analysis with its frames repeated ``copies`` times (for batched directions)."""
-    return analysis.take(np.tile(np.arange(analysis.n_frames), copies))

@@ -13,7 +13,7 @@ import numpy as np
 
 from rehabplan.evaluation.context import Context
 from rehabplan.model.analysis import MotionGeometry
-from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.robot.resampling import ProgramSamples
 
 PHYSICS_CHUNK = 2048

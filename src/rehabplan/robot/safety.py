@@ -9,7 +9,7 @@ sample the certificate recomputes, with the model, what the design computed on i
 - the robot's force from the designed force profile, interpolated periodically by a shape-
   preserving (monotone, C¹) piecewise cubic (:class:`ForceProfile`);
 - inverse dynamics, the muscle forces (the same static optimisation and
-  :class:`~rehabplan.robot.force_design.MuscleModel` as the design) and the knee load.
+  :class:`~rehabplan.robot.muscle_solve.MuscleModel` as the design) and the knee load.
 
 It then checks every limit of the :class:`Envelope`: knee shear, robot force, muscle balance
 (and the reserve torques), each DOF's range of motion and speed, and continuity.  Continuity

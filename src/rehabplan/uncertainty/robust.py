@@ -28,7 +28,7 @@ from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.plans import TORQUE_SCALE_N_M
 from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.model.leg import LegModel
-from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
 
