@@ -20,7 +20,8 @@ from hypothesis import strategies as st
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.designer import design
-from rehabplan.evaluation import Context, evaluate
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.online import (
     SCENARIOS,
@@ -50,7 +51,7 @@ from rehabplan.online.sweep import (
     settled_steps,
     verdict,
 )
-from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
 
@@ -795,8 +796,8 @@ def _newton_shear(program, log, k: int, forces: np.ndarray) -> np.ndarray:
     """Knee shear (2,) N at step k by Newton's law on tibia + foot: the centres of mass'
     accelerations by second differences of their simulated positions (independent of the
     model's acceleration formulas), the robot's applied force, gravity and the muscles' pulls."""
+    from rehabplan.model.analysis import split_knee_load
     from rehabplan.model.kinematics import points_world
-    from rehabplan.model.leg import split_knee_load
 
     model, s = program.model, program.settings
     joints = [model.dof_names.index(j) for j in log.joints]

@@ -10,7 +10,8 @@ import pytest
 import rehabplan as rp
 from rehabplan.cli import main
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Context, evaluate_plans
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import evaluate_plans
 from rehabplan.exercise.plan import plan_space
 from rehabplan.muscles.recruitment import (
     KNEE_CO_CONTRACTION,
@@ -19,7 +20,7 @@ from rehabplan.muscles.recruitment import (
     raise_lower_bounds,
 )
 from rehabplan.presets import available, load_preset, merge, preset_values
-from rehabplan.robot.force_design import solve_muscles
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.units import DEG
 

@@ -50,7 +50,7 @@ import math
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import Evaluation
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import effective_rom
 from rehabplan.online.correction import HoldForce, correct_force
 from rehabplan.online.estimation import JointEstimation, max_abs_difference

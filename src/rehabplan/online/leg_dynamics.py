@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from rehabplan.errors import ConfigError, ModelError
-from rehabplan.evaluation import Evaluation
+from rehabplan.evaluation.records import Evaluation
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
 from rehabplan.online.kinematics import FootFrame, FootKinematics

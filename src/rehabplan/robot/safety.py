@@ -9,7 +9,7 @@ sample the certificate recomputes, with the model, what the design computed on i
 - the robot's force from the designed force profile, interpolated periodically by a shape-
   preserving (monotone, C¹) piecewise cubic (:class:`ForceProfile`);
 - inverse dynamics, the muscle forces (the same static optimisation and
-  :class:`~rehabplan.robot.force_design.MuscleModel` as the design) and the knee load.
+  :class:`~rehabplan.robot.muscle_solve.MuscleModel` as the design) and the knee load.
 
 It then checks every limit of the :class:`Envelope`: knee shear, robot force, muscle balance
 (and the reserve torques), each DOF's range of motion and speed, and continuity.  Continuity
@@ -40,10 +40,12 @@ from __future__ import annotations
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.evaluation import TORQUE_SCALE_N_M, Context
+from rehabplan.evaluation.context import Context
+from rehabplan.evaluation.plans import TORQUE_SCALE_N_M
 from rehabplan.exercise.limits import ANGLE_SCALE_RAD
 from rehabplan.exercise.plan import Plan
-from rehabplan.model.leg import LegModel, MotionGeometry
+from rehabplan.model.analysis import MotionGeometry
+from rehabplan.model.leg import LegModel
 from rehabplan.robot.certificate import (
     FILE_POSITION_TOLERANCE_M,
     FILE_VELOCITY_TOLERANCE_M_S,
