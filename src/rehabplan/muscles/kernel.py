@@ -167,10 +167,12 @@ def _newton_frame(
             end += trial_gradient[i] * d[i]
         if abs(end) <= curvature * slope:  # the full step is good enough
             norm = trial_norm
-            lam[:] = trial_lam
-            drive[:] = trial_drive
-            a[:] = trial_a
-            gradient[:] = trial_gradient
+            for i in range(n):  # element loops, not slice copies: those compile an error path
+                lam[i] = trial_lam[i]
+                gradient[i] = trial_gradient[i]
+            for g in range(groups):
+                drive[g] = trial_drive[g]
+                a[g] = trial_a[g]
         else:
             step = line_step(
                 gen, target, quad, lin, const, lower, upper, lam, mu_value, drive, gradient, d,
@@ -366,8 +368,12 @@ def solve_frame(
     for i in range(n):
         largest_rest = max(largest_rest, abs(target[i]))
     scale, rounding = frame_scale(gen, largest_rest, scale_floor, rounding_factor)
-    scaled_gen = gen / scale
-    scaled_target = target / scale
+    scaled_gen = np.empty((n, groups))
+    scaled_target = np.empty(n)
+    for i in range(n):
+        scaled_target[i] = target[i] / scale
+        for g in range(groups):
+            scaled_gen[i, g] = gen[i, g] / scale
     work_n, work_g, gram, outer = _workspace(n, groups)
     multipliers = np.empty(n)
     warm = True
@@ -396,4 +402,6 @@ def solve_frame(
             outer,
         )  # fmt: skip
         iterations += more
-    return multipliers / scale, iterations, status
+    for i in range(n):
+        multipliers[i] /= scale
+    return multipliers, iterations, status
