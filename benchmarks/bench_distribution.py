@@ -16,7 +16,10 @@ Independent references on a 300-frame sample of each: SciPy SLSQP (``ftol`` 1e-1
 criterion where it converges, and SciPy BVLS (``lsq_linear``) for the feasibility verdict (a
 frame is reachable when the least-squares residual is within 1e-8 of its torque scale).  The
 compiled kernel's cold start (compilation with an empty disk cache, and loading from a warm
-one) is measured in fresh processes.  Writes ``benchmarks/results/distribution.md``.
+one) is measured in fresh processes, CPU and wall time; ``--baseline-src PATH
+[--baseline-label TEXT]`` measures another checkout's ``src`` folder (e.g. the previous commit,
+from ``git archive``) in the same run, the two taking turns.  Writes
+``benchmarks/results/distribution.md``.
 """
 
 from __future__ import annotations
@@ -260,29 +263,50 @@ def benchmark_case(frames: Frames, n_reference: int) -> dict[str, float]:
 
 _COLD = """
 import time, numpy as np
-start = time.perf_counter()
+wall, cpu = time.perf_counter(), time.process_time()
 from rehabplan.muscles import distribute_forces
-imported = time.perf_counter()
+imported_wall, imported_cpu = time.perf_counter(), time.process_time()
 distribute_forces(np.ones((1, 1, 2)), np.ones((1, 1)), np.ones(2), np.zeros(2), np.ones(2))
-print(imported - start, time.perf_counter() - imported)
+print(imported_wall - wall, imported_cpu - cpu, time.perf_counter() - imported_wall,
+      time.process_time() - imported_cpu)
 """
 
+#: Fresh processes per cold-start case (the least CPU time of them is reported).
+COLD_REPEATS = 2
 
-def cold_start() -> dict[str, tuple[float, float]]:
-    """Import time and first-call time (s) of a fresh process with an empty Numba cache
-    (compilation) and then with the cache it left (loading)."""
-    out = {}
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        for name in ("empty disk cache (compiles)", "warm disk cache (loads)"):
-            text = subprocess.run(
-                [sys.executable, "-c", _COLD], env=env, capture_output=True, text=True, check=True
-            ).stdout.split()
-            out[name] = (float(text[0]), float(text[1]))
+ColdStart = dict[str, dict[str, tuple[float, float, float, float]]]
+
+
+def cold_start(sources: dict[str, Path | None]) -> ColdStart:
+    """Import and first-call times of fresh processes, each with an empty Numba cache
+    (compilation), then with the cache the first left (loading), for every source tree
+    (``None``: the package on the current path; else the ``src`` folder of another checkout,
+    a baseline in the same run), the trees taking turns.  For each tree and case the run of
+    least first-call CPU time of :data:`COLD_REPEATS`, as (import wall, import CPU, first call
+    wall, first call CPU) in seconds."""
+    labels = {"empty": "empty disk cache (compiles)", "warm": "warm disk cache (loads)"}
+    runs: dict[tuple[str, str], list[tuple[float, ...]]] = {}
+    for _ in range(COLD_REPEATS):
+        for tree, source in sources.items():
+            env = dict(os.environ)
+            if source is not None:
+                env["PYTHONPATH"] = os.pathsep.join([str(source), env.get("PYTHONPATH", "")])
+            with tempfile.TemporaryDirectory() as cache:
+                env["NUMBA_CACHE_DIR"] = cache
+                for case in labels:
+                    text = subprocess.run(
+                        [sys.executable, "-c", _COLD], env=env, capture_output=True, text=True,
+                        check=True,
+                    ).stdout.split()  # fmt: skip
+                    runs.setdefault((tree, case), []).append(tuple(float(t) for t in text))
+    out: ColdStart = {}
+    for (tree, case), times in runs.items():
+        best = min(times, key=lambda run: run[3])
+        out.setdefault(tree, {})[labels[case]] = (best[0], best[1], best[2], best[3])
     return out
 
 
-def markdown(rows: dict[str, dict[str, float]], cold: dict[str, tuple[float, float]]) -> str:
+def markdown(rows: dict[str, dict[str, float]], cold: ColdStart) -> str:
     lines = [
         "# Force distribution benchmark",
         "",
@@ -317,10 +341,24 @@ def markdown(rows: dict[str, dict[str, float]], cold: dict[str, tuple[float, flo
             f"{row['max_rel_diff_numpy']:.1e} | {row['max_residual']:.1e} | "
             f"{row['iterations']:.2f} |"
         )
-    lines += ["", "Cold start of the compiled kernel (fresh process):", ""]
-    lines += ["| case | import (s) | first call (s) |", "|---|---:|---:|"]
-    for name, (imported, first) in cold.items():
-        lines.append(f"| {name} | {imported:.2f} | {first:.2f} |")
+    lines += [
+        "",
+        "Cold start of the compiled kernel: fresh processes, each with its own empty "
+        "`NUMBA_CACHE_DIR` (compiles), then with the cache it left (loads); the first call "
+        "solves one tiny frame. Least first-call CPU time of "
+        f"{COLD_REPEATS} fresh processes per case; wall times of the same run (inflated by the "
+        "other jobs on the machine).",
+        "",
+        "| sources | case | import CPU (s) | import wall (s) | first call CPU (s) "
+        "| first call wall (s) |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for source, table in cold.items():
+        for name, (imported_wall, imported_cpu, first_wall, first_cpu) in table.items():
+            lines.append(
+                f"| {source} | {name} | {imported_cpu:.2f} | {imported_wall:.2f} | "
+                f"{first_cpu:.2f} | {first_wall:.2f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -334,7 +372,17 @@ def main() -> None:
     }
     if SEARCH_FRAMES.exists():
         rows["recorded search frames"] = benchmark_case(search_frames(), N_REFERENCE)
-    text = markdown(rows, cold_start())
+    sources: dict[str, Path | None] = {}
+    if "--baseline-src" in sys.argv:  # the src folder of another checkout (`git archive`)
+        baseline = Path(sys.argv[sys.argv.index("--baseline-src") + 1])
+        label = (
+            sys.argv[sys.argv.index("--baseline-label") + 1]
+            if "--baseline-label" in sys.argv
+            else str(baseline)
+        )
+        sources[f"baseline: {label}"] = baseline
+    sources["this tree"] = None
+    text = markdown(rows, cold_start(sources))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(text)
     print(text)

@@ -97,9 +97,11 @@ def scaled_problem(arms, tau, area, f_min, f_max, index, n_groups, scale_floor, 
             span = f_max[f, j] - f_min[f, j]
             base_stress = f_min[f, j] / area[j]
             span_stress = span / area[j]
-            quad[f, g] += 3.0 * span_stress**3
-            lin[f, g] += 6.0 * base_stress * span_stress**2
-            const[f, g] += 3.0 * base_stress**2 * span_stress
+            # products, not ``**``: the same rounding (x * x * x is what the power computes)
+            # without compiling Numba's integer-power helper
+            quad[f, g] += 3.0 * (span_stress * span_stress * span_stress)
+            lin[f, g] += 6.0 * base_stress * (span_stress * span_stress)
+            const[f, g] += 3.0 * (base_stress * base_stress) * span_stress
             for i in range(n):
                 gen[f, i, g] += arms[f, i, j] * span
         largest_rest = 0.0
@@ -144,7 +146,8 @@ def forces_from_excitation(arms, tau, area, f_min, f_max, index, excitation):
             span = f_max[f, j] - f_min[f, j]
             value = min(f_min[f, j] + excitation[f, index[j]] * span, f_max[f, j])
             forces[f, j] = value
-            objective[f] += (value / area[j]) ** 3
+            stress = value / area[j]
+            objective[f] += stress * stress * stress
         for i in range(n):
             s = tau[f, i]
             for j in range(actuators):
