@@ -15,6 +15,15 @@ together (:func:`newton` over frames, :func:`initial_multipliers`, and :func:`so
 frame of the online loop); the pieces of a step are :mod:`rehabplan.muscles.kernel_step`, the
 conversion to and from the scaled form :mod:`rehabplan.muscles.kernel_scaling`.
 
+Cold start: Numba compiles every jitted function on its own and then links, optimises and
+emits the code of its callees again into every caller, so the cost of an empty disk cache grows
+with the depth of the call tree.  The per-frame solvers :func:`_newton_frame` and
+:func:`_initial_frame` are therefore inlined (:data:`~rehabplan.muscles.kernel_step.inlined`)
+into the entry points that loop over frames, and the kernels avoid slice copies, array
+expressions and ``**`` (each compiles helpers of its own: a shape-mismatch error path with its
+string formatting, ufunc loops, the integer power); the arithmetic is the same operation for
+operation.
+
 Cost: one Newton iteration is a few microseconds, spent in the group responses (a square root
 each), the dual Hessian and its Cholesky factor, and the line search's slope evaluations.  The
 loops are therefore laid out for the compiler without giving up strict IEEE arithmetic (no
@@ -41,6 +50,7 @@ from rehabplan.muscles.kernel_step import (
     compiled,
     direction,
     evaluate,
+    inlined,
     line_step,
     outer_products,
     weights,
@@ -52,7 +62,7 @@ __all__ = ["CONVERGED", "OPEN", "UNREACHABLE", "initial_multipliers", "newton"]
 CONVERGED, UNREACHABLE, OPEN = 0, 1, 2
 
 
-@compiled
+@inlined
 def _newton_frame(
     gen,
     target,
@@ -274,7 +284,7 @@ def newton(
     return excitation, multipliers, iterations, status
 
 
-@compiled
+@inlined
 def _initial_frame(gen, target, quad, lin, const, lower, upper, params, out, work_n, work_g, gram):
     """Starting multipliers of one frame into ``out`` (n,): the direction a quadratic surrogate
     of the criterion gives, scaled so that the torque it produces matches the target best in

@@ -17,13 +17,18 @@ import math
 from numba import njit
 
 __all__ = [
-    "certificate", "cholesky_solve", "compiled", "direction", "evaluate", "line_step",
+    "certificate", "cholesky_solve", "compiled", "direction", "evaluate", "inlined", "line_step",
     "outer_products", "weights",
 ]  # fmt: skip
 
 #: The compilation of every kernel function: cached on disk, ``nogil`` so that threads may
 #: share the work, NumPy's error model (a division by zero gives inf or NaN, no exception).
 compiled = njit(cache=True, nogil=True, error_model="numpy")
+
+#: The compilation of a kernel function that its callers inline (Numba IR level): it is not
+#: compiled on its own, so its code is not compiled, optimised and emitted once more for every
+#: entry point that links it (the bulk of the cold-start compilation).
+inlined = njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 @compiled
