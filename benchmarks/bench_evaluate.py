@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
 import reference_solver  # noqa: E402
 
 import rehabplan as rp  # noqa: E402
-import rehabplan.robot.force_design as force_design  # noqa: E402  # noqa: E402
+import rehabplan.robot.muscle_solve as muscle_solve  # noqa: E402
 from rehabplan.evaluation.context import Context  # noqa: E402  # noqa: E402
 from rehabplan.evaluation.plans import evaluate_plans  # noqa: E402  # noqa: E402
 from rehabplan.evaluation.records import Evaluation  # noqa: E402  # noqa: E402
@@ -87,14 +87,14 @@ def main() -> str:
     )  # what the design search runs
     search_batch = best_of(lambda: evaluate_plans(plans, model, coarse, context=search_context))
     # baseline in the same run: the pre-kernel vectorised NumPy first pass in the same pipeline
-    kernel_solver = force_design.distribute_forces
-    force_design.distribute_forces = reference_solver.distribute_forces
+    kernel_solver = muscle_solve.distribute_forces
+    muscle_solve.distribute_forces = reference_solver.distribute_forces
     try:
         baseline_batch = best_of(
             lambda: evaluate_plans(plans, model, coarse, context=search_context), repeats=1
         )
     finally:
-        force_design.distribute_forces = kernel_solver
+        muscle_solve.distribute_forces = kernel_solver
     lines = [
         "# evaluate() benchmark",
         "",
