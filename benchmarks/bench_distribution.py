@@ -323,7 +323,7 @@ def markdown(rows: dict[str, dict[str, float]], cold: ColdStart) -> str:
         "(least-squares residual within 1e-8 of the torque scale) on the same frames. "
         "Objective difference: (ours - SLSQP) / SLSQP. The machine is shared (2 cores, other "
         "jobs running): shared caches still make absolute rates pessimistic; ratios within a row "
-        "are fair. Cold start: wall time of fresh processes.",
+        "are fair. Cold start: CPU and wall time of fresh processes (below).",
         "",
         "| case | frames | feasible | frames/s (kernel) | frames/s (NumPy baseline) | speed-up "
         "| frames/s (SLSQP) | SLSQP converged | max abs rel. objective diff vs SLSQP "
