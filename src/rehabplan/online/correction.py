@@ -96,6 +96,30 @@ def _search_step(
     return None
 
 
+def _restore(
+    solve: Callable[[np.ndarray, tuple[np.ndarray | None, ...]], tuple[KneeState | None, ...]],
+    force: np.ndarray,
+    starts: tuple[np.ndarray | None, ...],
+) -> tuple[np.ndarray, tuple[KneeState, ...]] | None:
+    """The force nearest ``force`` (N) along :data:`SEARCH_DIRECTIONS`, at the shortest of
+    :data:`SEARCH_STEPS_N`, at which every state is certified (the muscles balance it), the
+    least worst shear among those at that distance, with the states there; ``None`` if none
+    within the longest step is."""
+    for size in SEARCH_STEPS_N:
+        best: tuple[np.ndarray, tuple[KneeState, ...]] | None = None
+        best_N = np.inf
+        for direction in SEARCH_DIRECTIONS:
+            trial = _all_present(solve(force + size * direction, starts))
+            if trial is None:
+                continue
+            value = max(r.magnitude_N for r in trial)
+            if value < best_N:
+                best, best_N = (force + size * direction, trial), value
+        if best is not None:
+            return best
+    return None
+
+
 def correct_force(
     knee: KneeShearModel,
     states: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...],
@@ -119,7 +143,10 @@ def correct_force(
     shear kinks where a muscle group switches on or off, and the Newton step overshoots even
     halved) a pattern step toward a cube's faces, edges or corners takes its place (:func:`_search_step`): without
     it a force 20 N away that brings the shear to zero went unfound and a perturbation ended in
-    a stop (issue 18).  Steps stop once every state is
+    a stop (issue 18).  When the muscles cannot balance the base force in some state at all,
+    the same pattern finds the nearest force at which they can and the steps start there
+    (:func:`_restore`; a voluntary push on the demo program stopped for want of it, the
+    measured state certifiable at 17 N under the last command's force).  Steps stop once every state is
     within the target, or after ``iterations``; the
     force is accepted when every state is then within the limit (a correction that has not
     reached the target yet goes on at the next control step, from this force).
@@ -160,18 +187,25 @@ def correct_force(
 
     first = solve(force, tuple(warm))
     results = _all_present(first)
+    corrected = False
     if results is None:
-        return ForceCorrection(
-            force,
-            tuple(float("nan") if r is None else r.magnitude_N for r in first),
-            first,
-            False,
-            False,
-            UNCERTIFIED,
-        )
+        # the muscles cannot balance the base force in some state (a push or a flung leg
+        # that the program's force no longer suits): restart from the nearest force at which
+        # they can, if there is one (issue 18)
+        restored = _restore(solve, force, tuple(warm))
+        if restored is None:
+            return ForceCorrection(
+                force,
+                tuple(float("nan") if r is None else r.magnitude_N for r in first),
+                first,
+                False,
+                False,
+                UNCERTIFIED,
+            )
+        force, results = restored
+        corrected = True
     sizes = np.array([r.magnitude_N for r in results])
     aim = 0.98 * target_N
-    corrected = False
     for _ in range(iterations):
         if sizes.max() <= target_N:
             break

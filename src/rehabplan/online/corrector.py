@@ -52,7 +52,7 @@ import numpy as np
 from rehabplan.errors import ConfigError
 from rehabplan.evaluation.records import Evaluation
 from rehabplan.exercise.plan import effective_rom
-from rehabplan.online.correction import HoldForce, correct_force
+from rehabplan.online.correction import ForceCorrection, HoldForce, correct_force
 from rehabplan.online.estimation import JointEstimation, max_abs_difference
 from rehabplan.online.kinematics import FootKinematics
 from rehabplan.online.knee_model import KneeShearModel
@@ -186,6 +186,7 @@ class Corrector(JointEstimation, SafeStopping):
         self._rest = self.posture[self.joints].copy()
         self._blend: Segment | None = None
         self.replans = 0
+        self._riding_since: float | None = None
         # estimator state
         self._ts: float | None = None
         self._t_last: float | None = None
@@ -245,16 +246,28 @@ class Corrector(JointEstimation, SafeStopping):
         q_est, qd_est = self._q_now, self._qd_est
         q_prog = self.path.state(t)
         deviation = max_abs_difference(q_est, q_prog[0])
+        rephased, shift = False, 0.0
         if deviation > self.online.safe_deviation_deg * DEG:
-            return self._fail_safe(
-                t,
-                f"deviation {deviation / DEG:.1f}° from the program beyond the safe bound {self.online.safe_deviation_deg:g}°",
-            )
+            # a leg held back (or flung ahead) by the patient: rejoin at a nearby phase if
+            # one is within the bound, else stop
+            shift = self._rephase(t, q_est)
+            deviation = max_abs_difference(q_est, self.path.state(t)[0])
+            if deviation > self.online.safe_deviation_deg * DEG:
+                self.path.delay_s -= shift
+                return self._fail_safe(
+                    t,
+                    f"deviation {deviation / DEG:.1f}° from the program beyond the safe bound {self.online.safe_deviation_deg:g}°",
+                )
+            self._blend, rephased = None, True
         if self._blend is not None and t >= self._blend.end_s:
             self._blend = None
-        reference = q_prog if self._blend is None else self._blend.state(t)
+        reference = self.path.state(t) if self._blend is None else self._blend.state(t)
         deviation_now = max_abs_difference(q_est, reference[0])
-        if self._blend is None and deviation_now > self.online.replan_threshold_deg * DEG:
+        if self._blend is None and (
+            rephased or deviation_now > self.online.replan_threshold_deg * DEG
+        ):
+            if not rephased:
+                shift = self._rephase(t, q_est)
             # re-anchored at the measured angles; velocity and acceleration carried on from the
             # last command, so that the robot's damping still resists a sudden motion.  Once per
             # blend: while it is followed, its stiffness resists any further deviation (a
@@ -296,10 +309,16 @@ class Corrector(JointEstimation, SafeStopping):
             self._blend = blend
             self.replans += 1
             reference = blend.state(t)
+            delay = self.path.delay_s
+            phase = (
+                f"; rejoining the program {abs(delay):.2f} s {'behind' if delay > 0 else 'ahead of'} its clock"
+                if shift
+                else ""
+            )
             self._set_state(
                 t,
                 State.CORRECTING,
-                f"re-planned after a deviation of {deviation_now / DEG:.1f}° (a {blend.duration_s:.2f} s blend)",
+                f"re-planned after a deviation of {deviation_now / DEG:.1f}° (a {blend.duration_s:.2f} s blend{phase})",
                 always=True,
             )
         elif self._blend is None:
@@ -347,7 +366,17 @@ class Corrector(JointEstimation, SafeStopping):
             for w, s in itertools.zip_longest(self._warm, correction.states)
         )
         if not correction.ok:
-            return self._fail_safe(t, correction.reason)
+            if not self._ride_out(t, correction):
+                return self._fail_safe(t, correction.reason)
+        elif self._riding_since is not None:
+            self._set_state(
+                t,
+                self._state,
+                f"the knee shear is back within {self.shear_limit_N:g} N after a ride-out of "
+                f"{t - self._riding_since:.3f} s",
+                always=True,
+            )
+            self._riding_since = None
         self._offset = correction.force_N - design
         self._last_shear = max(correction.shear_N)
         self._last = self._command(
@@ -361,10 +390,47 @@ class Corrector(JointEstimation, SafeStopping):
         )
         return self._last
 
+    def _ride_out(self, t: float, correction: ForceCorrection) -> bool:
+        """Whether to go on with a correction that has not brought the predicted shear within
+        the limit (``ride_out_s``, ``ride_out_excess_N``): its force is the least-shear one
+        found, within the robot's limit, the excess is small and the ride-out has lasted
+        less than its bound; the correction goes on from this force at the next step."""
+        online = self.online
+        excess = max(correction.shear_N) - self.shear_limit_N
+        magnitude = float(np.sqrt(correction.force_N @ correction.force_N))
+        since = t if self._riding_since is None else self._riding_since
+        if not (
+            math.isfinite(excess)
+            and excess <= online.ride_out_excess_N
+            and magnitude <= self.max_force_N
+            and t - since < online.ride_out_s
+        ):
+            return False
+        if self._riding_since is None:
+            self._riding_since = t
+            self._set_state(
+                t,
+                State.CORRECTING,
+                f"riding out a predicted knee shear {excess:.2f} N over the limit ({correction.reason})",
+                always=True,
+            )
+        return True
+
+    def _rephase(self, t: float, q: np.ndarray) -> float:
+        """Move the program's phase to the nearby one nearest to the measured angles ``q``
+        (m,) rad at ``t`` (s) (:meth:`ProgramPath.nearest_delay`, ``rejoin_window_s``); the
+        change of its delay (s)."""
+        online = self.online
+        delay = self.path.nearest_delay(t, q, online.rejoin_window_s, online.rejoin_step_s)
+        shift = delay - self.path.delay_s
+        self.path.delay_s = delay
+        return shift
+
     def design_force(self, t: float) -> np.ndarray:
-        """The program's designed force at ``t`` (s), periodic linear interpolation (N)."""
+        """The program's designed force at ``t`` (s) at the program's current phase
+        (:attr:`ProgramPath.delay_s`), periodic linear interpolation (N)."""
         n = self._force.shape[0]
-        x = (t % self.path.period) / self._force_time
+        x = ((t - self.path.delay_s) % self.path.period) / self._force_time
         i = int(x)
         w = x - i
         return (1.0 - w) * self._force[i % n] + w * self._force[(i + 1) % n]

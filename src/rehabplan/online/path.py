@@ -78,11 +78,18 @@ class ProgramPath:
     """The program's periodic two-section quintic (one plan), evaluated at one time without
     array overhead; equal to :meth:`QuinticCycle.sample` to rounding.
 
+    The program runs :attr:`delay_s` behind the controller's clock (0 at the start): when a
+    perturbation has held the leg back or flung it ahead, the corrector may rejoin the
+    program at a nearby phase (:meth:`nearest_delay`) rather than chase its clock.
+
     Parameters
     ----------
     cycle : QuinticCycle
         A single plan's cycle (``batch_shape == ()``).
     """
+
+    delay_s: float = 0.0
+    """How far the program runs behind the controller's clock (s); negative: ahead."""
 
     def __init__(self, cycle: QuinticCycle) -> None:
         if cycle.batch_shape != ():
@@ -112,7 +119,7 @@ class ProgramPath:
         """Angles (rad), velocities (rad/s) and accelerations (rad/s²) of the exercised joints
         at time ``t`` (s), each (m,)."""
         period = self.period
-        phase = t % period
+        phase = (t - self.delay_s) % period
         q, qd, qdd = [], [], []
         for j in range(self.n_joints):
             t1 = self._t1[j]
@@ -131,6 +138,27 @@ class ProgramPath:
             qd.append(-v if late else v)
             qdd.append(_horner(curvature, x) / duration**2)
         return np.array(q), np.array(qd), np.array(qdd)
+
+    def nearest_delay(self, t: float, q: np.ndarray, window_s: float, step_s: float) -> float:
+        """The program delay (s), from the current one to ``window_s`` (s) more on a grid of
+        ``step_s`` (s), whose program state at ``t`` (s) is nearest to the angles ``q`` (m,) rad
+        in the largest joint difference; the least delay among equals.  The program only
+        waits for the leg, it never skips ahead: a phase ahead of the clock would drop part
+        of the exercise (and, after a sudden flexion on the demo program, rejoined where no
+        force kept the flung leg's shear within the limit)."""
+        if window_s <= 0.0:
+            return self.delay_s
+        count = max(1, math.ceil(window_s / step_s))
+        offsets = np.linspace(0.0, window_s, count + 1)
+        base = self.delay_s
+        best, best_rad = base, math.inf
+        for offset in offsets:
+            self.delay_s = base + float(offset)
+            distance = float(np.abs(self.state(t)[0] - q).max())
+            if distance < best_rad - 1e-12:
+                best, best_rad = self.delay_s, distance
+        self.delay_s = base
+        return best
 
 
 def _horner(coeffs: tuple[float, ...], x: float) -> float:

@@ -83,6 +83,9 @@ class Command:
     moment_N_m : numpy.ndarray
         (3,) moment to add through the foot plate, right-leg frame (N·m): zero while the
         program runs, the relaxed-leg hold's moment while stopping and holding.
+    program_delay_s : float
+        How far the program runs behind the controller's clock after rejoins at a nearby
+        phase (s; negative: ahead).
     """
 
     t_s: float
@@ -99,6 +102,7 @@ class Command:
     force_corrected: bool
     reason: str | None = None
     moment_N_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    program_delay_s: float = 0.0
 
 
 @dataclass(frozen=True)

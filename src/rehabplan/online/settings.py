@@ -37,6 +37,25 @@ class OnlineSettings(Record):
     """Largest |joint acceleration| of a re-planned blend back to the program (deg/s²), or the
     program's own peak if that is higher: a gentle return, slower than the stop's limit, so
     that the leg just released by a perturbation is not driven hard."""
+    rejoin_window_s: Finite = Field(1.0, ge=0.0, le=10.0)
+    """How far the program may wait for the leg at a re-plan (s): the blend rejoins the
+    program at the phase, from its current one to this much earlier, nearest to the leg's
+    measured angles, so that a leg held back by a push rejoins where it is instead of
+    chasing the program's clock (the program then runs that much behind it; it never skips
+    ahead; 0: always rejoin on the clock).  A deviation beyond ``safe_deviation_deg`` from the
+    program on its clock that a nearby phase brings within the bound re-plans too."""
+    rejoin_step_s: Finite = Field(0.01, gt=0.0, le=1.0)
+    """Grid step of that phase search (s)."""
+    ride_out_s: Finite = Field(0.3, ge=0.0, le=5.0)
+    """Longest time the corrector goes on when no force it finds brings the predicted knee
+    shear within the limit, with the least-shear force it found (the correction continuing
+    from it at every step), before it stops (s): a sudden flexion's peak that overshoots
+    the limit by a fraction of a newton for a few tens of milliseconds is ridden out rather
+    than ending the exercise (0: stop at once).  Logged as an event, and the commanded
+    shear records the excess."""
+    ride_out_excess_N: Finite = Field(0.5, ge=0.0, le=5.0)
+    """Largest predicted excess over the knee-shear limit that is ridden out (N); a larger
+    one stops at once."""
     blend_min_s: Finite = Field(0.25, gt=0.0, le=10.0)
     """Shortest re-planned blend back to the program (s)."""
     blend_max_s: Finite = Field(4.0, gt=0.0, le=30.0)

@@ -25,7 +25,14 @@ import numpy as np
 from rehabplan.online.correction import HoldForce, relaxed_hold_force
 from rehabplan.online.kinematics import FootKinematics
 from rehabplan.online.knee_model import KneeShearModel
-from rehabplan.online.path import PathLimits, Segment, geometric_durations, plan_descent, plan_stop
+from rehabplan.online.path import (
+    PathLimits,
+    ProgramPath,
+    Segment,
+    geometric_durations,
+    plan_descent,
+    plan_stop,
+)
 from rehabplan.online.records import STOPPING, Command, Event, State
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.units import DEG
@@ -68,6 +75,7 @@ class SafeStopping:
 
     online: OnlineSettings
     limits: PathLimits
+    path: ProgramPath
     knee: KneeShearModel
     kinematics: FootKinematics
     joints: np.ndarray
@@ -300,6 +308,7 @@ class SafeStopping:
             force_corrected=corrected,
             reason=reason,
             moment_N_m=np.zeros(3) if moment is None else moment,
+            program_delay_s=self.path.delay_s,
         )
 
     def _set_state(self, t: float, state: State, reason: str, *, always: bool = False) -> None:
