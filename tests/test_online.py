@@ -140,6 +140,22 @@ def reference_shear(
     return analysis.knee_load(solution.forces, force).shear_magnitude_N, solution.feasible
 
 
+def certified_or_ridden_out(log, limit: float) -> bool:
+    """The commanded shear while moving is within ``limit`` (N), but on the steps of a logged
+    ride-out (``[online] ride_out_s``), where it is within ``ride_out_excess_N`` more."""
+    online = OnlineSettings()
+    moving = np.array([s not in STOPPING for s in log.state])
+    over = moving & ~(log.knee_shear_command_N <= limit)
+    starts = [e.t_s for e in log.events if e.reason.startswith("riding out")]
+    ridden = np.zeros_like(over)
+    for t in starts:
+        ridden |= (log.time_s >= t - 1e-9) & (log.time_s < t + online.ride_out_s)
+    return bool(
+        np.all(ridden[over])
+        and np.all(log.knee_shear_command_N[over] <= limit + online.ride_out_excess_N)
+    )
+
+
 # ---- every scenario on the simulated patient ------------------------------------------------
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_commanded_motion_never_exceeds_the_speed_and_acceleration_limits(
@@ -168,7 +184,7 @@ def test_commanded_state_shear_is_within_the_limit_unless_stopping(
     log = runs[name]
     limit = program.settings.limits.knee_shear_N
     moving = np.array([s not in STOPPING for s in log.state])
-    assert moving[0] and np.all(log.knee_shear_command_N[moving] <= limit)
+    assert moving[0] and certified_or_ridden_out(log, limit)
     assert np.all(np.isnan(log.knee_shear_command_N[~moving]))
     # the simulated leg itself, outside the disturbance (holds included): within the limit, or
     # after a perturbation within what the unperturbed run with the same muscle noise reaches
@@ -270,8 +286,7 @@ def test_a_push_no_force_can_balance_ends_in_a_safe_stop(program, knee, start_s)
     log = simulate(program, [strong], 0.8, start_s=start_s, knee=knee)[0]
     stop = log.first_time((State.SAFE_STOP,))
     assert stop is not None and strong.onset_s < stop < strong.onset_s + 0.5
-    moving = np.array([s not in STOPPING for s in log.state])
-    assert np.all(log.knee_shear_command_N[moving] <= program.settings.limits.knee_shear_N)
+    assert certified_or_ridden_out(log, program.settings.limits.knee_shear_N)
     assert np.abs(log.qd_command).max() <= program.settings.limits.max_speed_deg_s * DEG
 
 
@@ -636,6 +651,70 @@ def test_blend_is_c2_joins_the_program_and_respects_the_limits(
     )
 
 
+@hyp_settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    t=st.floats(0.0, 20.0),
+    delay=st.floats(0.0, 2.0),
+    offset=st.lists(st.floats(-0.3, 0.3), min_size=2, max_size=2),
+    window=st.floats(0.0, 1.5),
+)
+def test_a_rejoin_phase_only_waits_and_comes_no_farther_from_the_leg(
+    program, t: float, delay: float, offset: list[float], window: float
+) -> None:
+    """The program's new phase is a wait of at most the window (never a skip ahead), and its
+    state is at least as near to the leg's angles as the current phase's."""
+    path = ProgramPath(program.designed.cycle)
+    path.delay_s = delay
+    q = path.state(t)[0] + np.array(offset)
+    chosen = path.nearest_delay(t, q, window, 0.01)
+    assert path.delay_s == delay  # the search leaves the path as it was
+    assert delay - 1e-12 <= chosen <= delay + window + 1e-12
+    before = np.abs(path.state(t)[0] - q).max()
+    path.delay_s = chosen
+    assert np.abs(path.state(t)[0] - q).max() <= before + 1e-12
+
+
+def test_a_correction_restarts_where_the_muscles_balance_the_force(program, knee) -> None:
+    """From a base force under which the muscles cannot balance a program state, the
+    correction restarts from a nearby force where they can whenever the pattern reaches one,
+    and what it returns is what the model gives at its force."""
+    from rehabplan.online.correction import (
+        SEARCH_DIRECTIONS,
+        SEARCH_STEPS_N,
+        UNCERTIFIED,
+        correct_force,
+    )
+
+    limit = program.settings.limits.knee_shear_N
+    path = ProgramPath(program.designed.cycle)
+    tried = 0
+    for t in np.linspace(0.0, path.period, 8, endpoint=False):
+        state = path.state(float(t))
+        unbalanced = [
+            f
+            for f in 200.0 * np.concatenate([np.eye(3), -np.eye(3)])
+            if knee.evaluate(*state, f) is None
+        ]
+        if not unbalanced:
+            continue
+        base = unbalanced[0]
+        tried += 1
+        result = correct_force(knee, (state,), base, limit - 2.0, limit, 1e6, (None,), 8)
+        reachable = any(
+            knee.evaluate(*state, base + size * d) is not None
+            for size in SEARCH_STEPS_N
+            for d in SEARCH_DIRECTIONS
+        )
+        assert (result.reason != UNCERTIFIED) == reachable
+        if reachable:
+            again = knee.evaluate(*state, result.force_N)
+            assert again is not None and result.corrected
+            assert again.magnitude_N == pytest.approx(result.shear_N[0], abs=1e-6)
+    assert tried
+
+
 def test_exact_range_sees_an_extremum_between_the_check_samples() -> None:
     # q(s) = (s − c)² − (s − c)³ with c between two check samples: its least value, 0 at s = c,
     # lies between the samples, where the grid alone sees only positive values
@@ -947,6 +1026,10 @@ def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -
         ({"hold_stiffness_N_m": -1.0}, "hold_stiffness_N_m"),
         ({"descent_speed_deg_s": 0.0}, "descent_speed_deg_s"),
         ({"hold_s": -0.5}, "hold_s"),
+        ({"ride_out_s": -0.1}, "ride_out_s"),
+        ({"ride_out_excess_N": 6.0}, "ride_out_excess_N"),
+        ({"rejoin_window_s": -1.0}, "rejoin_window_s"),
+        ({"rejoin_step_s": 0.0}, "rejoin_step_s"),
     ):
         with pytest.raises(ConfigError, match=field):
             online_settings(values)
