@@ -219,11 +219,13 @@ def test_transient_perturbations_are_corrected_and_rejoin_the_program(
     assert replans and s.onset_s <= replans[0].t_s <= s.end_s  # the perturbation was noticed
     assert log.events[-1].state is State.TRACKING and log.state[-1] is State.TRACKING
     assert (log.events[-1].t_s - s.end_s) * 1e3 <= REJOIN_CYCLES
-    # the corrector deviated from the program (it re-planned) and is back on it
+    # the corrector deviated from the program on its clock (it re-planned) and is back on the
+    # program (``q_planned``: at the phase it rejoined, the program waiting for the leg)
     onset = np.searchsorted(log.time_s, s.onset_s)
+    clock = ProgramPath(program.designed.cycle)
+    on_clock = np.array([clock.state(float(t))[0] for t in log.time_s[onset:]])
     assert (
-        np.abs(log.q_command[onset:] - log.q_planned[onset:]).max()
-        > OnlineSettings().replan_threshold_deg * DEG
+        np.abs(log.q_command[onset:] - on_clock).max() > OnlineSettings().replan_threshold_deg * DEG
     )
     np.testing.assert_allclose(log.q_command[-1], log.q_planned[-1], atol=1e-9)
     assert (
