@@ -813,6 +813,7 @@ def test_cli_simulate_writes_the_log_and_the_figure(
         "knee_shear_command_N",
         "knee_shear_actual_N",
         "plate_moment_z_N_m",
+        "program_delay_s",
     ):
         assert column in header
     assert len(lines) == 1 + 1000  # from 0.5 s before the onset (the default start)

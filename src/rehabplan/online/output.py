@@ -9,7 +9,9 @@ the force the robot applied (impedance included), pelvis frame (``force_command_
 right-leg frame (``plate_moment_x_N_m`` …); and the model-predicted ‖knee shear‖ the
 corrector certified for its command (``knee_shear_command_N``: empty while stopping and
 holding, the relaxed hold's while lowering) and that of the simulated leg from every load it
-receives (``knee_shear_actual_N``, empty where the model cannot balance it).  Numbers have 9 significant digits.
+receives (``knee_shear_actual_N``, empty where the model cannot balance it); and how far the
+program runs behind its clock after a rejoin at a nearby phase (``program_delay_s``).  Numbers
+have 9 significant digits.
 
 The figure is built on :class:`matplotlib.figure.Figure` directly (no pyplot state), as the
 report's figures are.
@@ -62,6 +64,7 @@ def log_columns(log: SimulationLog) -> dict[str, np.ndarray | list[str]]:
         columns[f"plate_moment_{axis}_N_m"] = log.plate_moment_N_m[:, k]
     columns["knee_shear_command_N"] = log.knee_shear_command_N
     columns["knee_shear_actual_N"] = log.knee_shear_actual_N
+    columns["program_delay_s"] = log.program_delay_s
     return columns
 
 

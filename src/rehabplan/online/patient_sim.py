@@ -14,7 +14,7 @@ in lockstep, their dynamics evaluated in one vectorised model call per step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -71,6 +71,9 @@ class SimulationLog:
         The corrector's state per step.
     events : tuple[Event, ...]
         The corrector's state changes.
+    program_delay_s : numpy.ndarray
+        (N,) how far the program runs behind the controller's clock after rejoins at a
+        nearby phase (s) (:attr:`~rehabplan.online.path.ProgramPath.delay_s`).
     aborted : str or None
         Why the simulation ended before its duration (a leg left the model's range of motion,
         where the model is not defined), or None.
@@ -96,6 +99,7 @@ class SimulationLog:
     muscle_torque_N_m: np.ndarray
     state: tuple[State, ...]
     events: tuple[Event, ...]
+    program_delay_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     aborted: str | None = None
 
     def first_time(self, states: tuple[State, ...]) -> float | None:
@@ -197,6 +201,7 @@ def simulate(
     }
     shear_cmd = np.full((p, steps), np.nan)
     shear_act = np.full((p, steps), np.nan)
+    delay = np.zeros((p, steps))
     states: list[list[State]] = [[] for _ in range(p)]
     warm: list[np.ndarray | None] = [None] * p
     aborted: list[str | None] = [None] * p
@@ -272,6 +277,7 @@ def simulate(
             log["force_measured_N"][i, k] = np.asarray(received.force_torque, dtype=float)[:3]
             log["force_applied_N"][i, k] = force
             shear_cmd[i, k] = command.knee_shear_N
+            delay[i, k] = command.program_delay_s
             states[i].append(command.state)
         log["q_actual"][:, k] = q
         log["qd_actual"][:, k] = qd
@@ -305,6 +311,7 @@ def simulate(
             **{key: value[i, : length[i]] for key, value in log.items()},
             knee_shear_command_N=shear_cmd[i, : length[i]],
             knee_shear_actual_N=shear_act[i, : length[i]],
+            program_delay_s=delay[i, : length[i]],
             state=tuple(states[i][: length[i]]),
             events=correctors[i].events,
             aborted=aborted[i],
