@@ -17,7 +17,11 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    (:func:`~rehabplan.online.path.plan_blend`).  The commanded path is C² along each piece
    and its velocity and acceleration are continuous at a re-plan, where only its position is
    re-anchored at the measured angles: the robot's stiffness yields to the patient's motion
-   (bounded by the threshold) while its damping keeps resisting it.
+   (bounded by the threshold) while its damping keeps resisting it.  A re-plan rejoins the
+   program at the phase nearest to the leg within ``rejoin_window_s`` of waiting
+   (:meth:`~rehabplan.online.path.ProgramPath.nearest_delay`): a leg held back by a push
+   rejoins where it is and the program runs that much behind its clock; a deviation beyond
+   the safe bound that such a wait brings within it re-plans instead of stopping.
 3. **Correct the force**: from the program's designed force at this time, the force nearest
    to it for which the model-predicted knee shear is within ``knee_shear_N`` (aiming at
    ``knee_shear_N − shear_margin_N``) both in the measured state and in the commanded state
@@ -29,7 +33,11 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    (tracking), the measured state's certificate stands for both.  Each step starts from the
    previous step's correction, decayed toward the design (time constant ``force_relax_s`` at
    1 kHz) while the shear has room (below :data:`RELAX_BELOW` of the target), so the force
-   changes smoothly and returns to the design once the shear allows.
+   changes smoothly and returns to the design once the shear allows.  When no force found
+   brings the predicted shear within the limit but the excess is at most
+   ``ride_out_excess_N``, the least-shear force is commanded (the correction continuing from
+   it) for up to ``ride_out_s`` before the corrector stops: a perturbation's transient peak
+   is ridden out, logged, its excess recorded in the commanded shear.
 4. **Fail safe**: any fault — a sensor value that is NaN, stale, out of range or jumps
    impossibly, a force over the robot's limit, a deviation beyond the safe bound, no
    certifiable force or blend, an explicit :meth:`Corrector.request_stop`, or an exception
