@@ -34,8 +34,9 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    previous step's correction, decayed toward the design (time constant ``force_relax_s`` at
    1 kHz) while the shear has room (below :data:`RELAX_BELOW` of the target), so the force
    changes smoothly and returns to the design once the shear allows.  When no force found
-   brings the predicted shear within the limit but the excess is at most
-   ``ride_out_excess_N``, the least-shear force is commanded (the correction continuing from
+   brings the predicted shear within the limit, the corrector stops; only if the operator set
+   ``ride_out_s`` > 0 (off by default) and the excess is at most ``ride_out_excess_N``, the
+   least-shear force is commanded (the correction continuing from
    it) for up to ``ride_out_s`` before the corrector stops: a perturbation's transient peak
    is ridden out, logged, its excess recorded in the commanded shear.
 4. **Fail safe**: any fault — a sensor value that is NaN, stale, out of range or jumps

@@ -46,16 +46,17 @@ class OnlineSettings(Record):
     program on its clock that a nearby phase brings within the bound re-plans too."""
     rejoin_step_s: Finite = Field(0.01, gt=0.0, le=1.0)
     """Grid step of that phase search (s)."""
-    ride_out_s: Finite = Field(0.3, ge=0.0, le=5.0)
+    ride_out_s: Finite = Field(0.0, ge=0.0, le=5.0)
     """Longest time the corrector goes on when no force it finds brings the predicted knee
     shear within the limit, with the least-shear force it found (the correction continuing
-    from it at every step), before it stops (s): a sudden flexion's peak that overshoots
-    the limit by a fraction of a newton for a few tens of milliseconds is ridden out rather
-    than ending the exercise (0: stop at once).  Logged as an event, and the commanded
-    shear records the excess."""
+    from it at every step), before it stops (s).  The default, 0, stops at once: the
+    commanded shear never exceeds the limit.  An operator who accepts it may set e.g. 0.3 s,
+    so that a sudden flexion's peak overshooting the limit by a fraction of a newton for a few
+    milliseconds is ridden out rather than ending the exercise; logged as an event, and the
+    commanded shear records the excess."""
     ride_out_excess_N: Finite = Field(0.5, ge=0.0, le=5.0)
-    """Largest predicted excess over the knee-shear limit that is ridden out (N); a larger
-    one stops at once."""
+    """Largest predicted excess over the knee-shear limit that is ridden out (N), when
+    ``ride_out_s`` > 0; a larger one stops at once."""
     blend_min_s: Finite = Field(0.25, gt=0.0, le=10.0)
     """Shortest re-planned blend back to the program (s)."""
     blend_max_s: Finite = Field(4.0, gt=0.0, le=30.0)
