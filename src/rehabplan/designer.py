@@ -181,6 +181,50 @@ class DesignProblem:
         return np.zeros(len(results)) if self.robust is None else self.robust.violation(results)
 
 
+@dataclass(frozen=True)
+class MarginDesignProblem:
+    """The polish's view of a design: E and every constraint's normalised margin, on the grid
+    of ``problem`` (the program's, for the polish).
+
+    ``constraints`` names the margins' columns (the constraints of the start plan's
+    evaluation); a constraint a rejected plan was not evaluated on gets that plan's worst known
+    margin (negative).  With ``[robust]`` scenarios a last column is minus the robust violation.
+    """
+
+    problem: DesignProblem
+    constraints: tuple[str, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Parameter names."""
+        return self.problem.names
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower bounds."""
+        return self.problem.lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper bounds."""
+        return self.problem.upper
+
+    def margins(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """E (P,) and normalised margins (P, m) (margin / the constraint's scale; >= 0 met)."""
+        p = self.problem
+        results = evaluate_plans(p.space.plans(x), p.model, p.settings, context=p.context)
+        fitness = np.array([r.indices.E if isinstance(r, Evaluation) else 0.0 for r in results])
+        rows = []
+        for r in results:
+            known = {c.name: c.margin / c.scale for c in r.constraints}
+            worst = min(min(known.values(), default=-1.0), -1e-3 if r.violation > 0 else 0.0)
+            rows.append([known.get(name, worst) for name in self.constraints])
+        margins = np.array(rows, dtype=float)
+        if p.robust is not None:
+            margins = np.column_stack([margins, -p._robust(results)])
+        return fitness, margins
+
+
 def design_problem(
     model: LegModel, settings: Settings, seed: int = 0, search_samples: int | None = None
 ) -> DesignProblem:
