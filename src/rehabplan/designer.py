@@ -52,7 +52,8 @@ from rehabplan.search import (
     any_of,
     search,
 )
-from rehabplan.search.polish import CompassPolish, polish
+from rehabplan.search.polish import CompassPolish, PolishResult, polish
+from rehabplan.search.ridge import RidgePolish, ridge_polish
 from rehabplan.search.termination import PaperStall
 from rehabplan.search_grid import choose_search_grid
 from rehabplan.settings import Settings
@@ -181,38 +182,69 @@ class DesignProblem:
         return np.zeros(len(results)) if self.robust is None else self.robust.violation(results)
 
 
+PERIODIC = "initial_force_rz_rad"
+"""The searched parameter that is an angle about z: the force's direction repeats every 2π."""
+
+
 @dataclass(frozen=True)
 class MarginDesignProblem:
-    """The polish's view of a design: E and every constraint's normalised margin, on the grid
-    of ``problem`` (the program's, for the polish).
+    """The polish's view of a design: E, the violation and every constraint's normalised
+    margin, on the grid of ``problem`` (the program's, for the polish).
 
     ``constraints`` names the margins' columns (the constraints of the start plan's
     evaluation); a constraint a rejected plan was not evaluated on gets that plan's worst known
     margin (negative).  With ``[robust]`` scenarios a last column is minus the robust violation.
+    When the box spans the whole circle of the force's angle about z, ``lower`` and ``upper``
+    put that angle's window (2π wide) centred on the start plan's (:meth:`around`), so a polish
+    can cross the box's seam at ±180° (where the designed force's direction lies);
+    :meth:`in_box` maps a plan back into the search box.
     """
 
     problem: DesignProblem
     constraints: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def around(cls, problem: DesignProblem, start: Evaluation) -> MarginDesignProblem:
+        """The margin view centred on the plan of ``start`` (a feasible evaluation)."""
+        lower, upper = problem.lower.copy(), problem.upper.copy()
+        k = problem.names.index(PERIODIC)
+        if upper[k] - lower[k] >= 2.0 * np.pi * (1.0 - 1e-12):
+            centre = problem.space.vector(_plan_of(start))[k]
+            lower[k], upper[k] = centre - np.pi, centre + np.pi
+        return cls(problem, tuple(c.name for c in start.constraints), lower, upper)
 
     @property
     def names(self) -> tuple[str, ...]:
         """Parameter names."""
         return self.problem.names
 
-    @property
-    def lower(self) -> np.ndarray:
-        """Lower bounds."""
-        return self.problem.lower
+    def in_box(self, x: np.ndarray) -> np.ndarray:
+        """The plans ``x`` (P, n) with the force's angle about z turned into the search box."""
+        x = np.array(x, dtype=float)
+        k = self.names.index(PERIODIC)
+        low, high = self.problem.lower[k], self.problem.upper[k]
+        if not np.all((x[..., k] >= low) & (x[..., k] <= high)):
+            x[..., k] = low + np.mod(x[..., k] - low, 2.0 * np.pi)
+        return np.clip(x, self.problem.lower, self.problem.upper)
 
-    @property
-    def upper(self) -> np.ndarray:
-        """Upper bounds."""
-        return self.problem.upper
+    def _results(self, x: np.ndarray) -> tuple[list[Evaluation | Rejection], np.ndarray]:
+        p = self.problem
+        results = evaluate_plans(
+            p.space.plans(self.in_box(x)), p.model, p.settings, context=p.context
+        )
+        return results, p._robust(results)
+
+    def evaluate(self, x: np.ndarray) -> Evaluated:
+        """Fitness E and violation (as :meth:`DesignProblem.evaluate` on its dense grid)."""
+        results, robust = self._results(x)
+        fitness = np.array([r.indices.E if isinstance(r, Evaluation) else 0.0 for r in results])
+        return Evaluated(fitness, np.array([r.violation for r in results]) + robust)
 
     def margins(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """E (P,) and normalised margins (P, m) (margin / the constraint's scale; >= 0 met)."""
-        p = self.problem
-        results = evaluate_plans(p.space.plans(x), p.model, p.settings, context=p.context)
+        results, robust = self._results(x)
         fitness = np.array([r.indices.E if isinstance(r, Evaluation) else 0.0 for r in results])
         rows = []
         for r in results:
@@ -220,8 +252,8 @@ class MarginDesignProblem:
             worst = min(min(known.values(), default=-1.0), -1e-3 if r.violation > 0 else 0.0)
             rows.append([known.get(name, worst) for name in self.constraints])
         margins = np.array(rows, dtype=float)
-        if p.robust is not None:
-            margins = np.column_stack([margins, -p._robust(results)])
+        if self.problem.robust is not None:
+            margins = np.column_stack([margins, -robust])
         return fitness, margins
 
 
@@ -248,6 +280,12 @@ def design_problem(
     )
 
 
+def _periodic(settings: Settings) -> tuple[str, ...]:
+    """The force's angle about z when its search range is the whole circle, else none."""
+    low, high = settings.search.force_rz_deg
+    return (PERIODIC,) if high - low >= 360.0 * (1.0 - 1e-12) else ()
+
+
 def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Termination]:
     if optimizer is Optimizer.GA:
         ga = settings.ga
@@ -271,6 +309,7 @@ def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Ter
         initial_samples=cm.initial_samples,
         run_tolerance=cm.run_tolerance,
         restart_gain=cm.restart_gain or None,
+        periodic=_periodic(settings),
     )
     return algorithm, any_of(MaxEvaluations(cm.max_evaluations), MaxGenerations(cm.max_generations))
 
@@ -328,38 +367,73 @@ def _plan_of(evaluation: Evaluation) -> Plan:
     return evaluation.plan
 
 
+def _polish_one(
+    margin: MarginDesignProblem, start: Evaluation, settings: Settings
+) -> tuple[np.ndarray, PolishResult, PolishResult]:
+    """The ridge (COBYQA) polish of ``start`` on the margins, then the compass polish of its
+    result (the certificate: no coordinate step improves E at its resolution)."""
+    cm = settings.cmaes
+    x0 = margin.problem.space.vector(_plan_of(start))
+    ridge = ridge_polish(
+        margin,
+        x0,
+        start.indices.E,
+        RidgePolish(cm.polish_radius, cm.polish_min_radius, cm.polish_ridge_max_evaluations),
+    )
+    compass = polish(
+        margin,
+        ridge.x,
+        ridge.fitness,
+        CompassPolish(cm.polish_step, cm.polish_min_step, cm.polish_max_evaluations),
+    )
+    return margin.in_box(compass.x[None, :])[0], ridge, compass
+
+
 def _polished(
-    start: Evaluation,
+    candidates: list[Evaluation],
     space: PlanSpace,
     model: LegModel,
     settings: Settings,
     robust: Scenarios | None = None,
 ) -> tuple[Evaluation, dict[str, object]]:
-    """Compass-search polish of the program's plan on the program's own grid, and its record
-    (E before and after, evaluations, whether the step converged, the accepted moves)."""
+    """Polish of the ``cmaes.polish_finalists`` best densely feasible plans on the program's own
+    grid (:func:`_polish_one`) and the best result, with its record (E before and after,
+    evaluations, whether both polishes converged, the accepted moves of the kept one, every
+    polished finalist's E); the best candidate itself when no polish improved it."""
     cm = settings.cmaes
     context = Context.build(model, settings, least_squares=False)
     dense = DesignProblem(model, settings, space, context, settings, context, robust)
-    result = polish(
-        dense,
-        space.vector(_plan_of(start)),
-        start.indices.E,
-        CompassPolish(cm.polish_step, cm.polish_min_step, cm.polish_max_evaluations),
-    )
+    best, evaluations, runs = None, 0, []
+    for start in candidates[: cm.polish_finalists]:
+        x, ridge, compass = _polish_one(MarginDesignProblem.around(dense, start), start, settings)
+        evaluations += ridge.evaluations + compass.evaluations
+        runs.append(
+            {"E_start": ridge.start_fitness, "E_ridge": ridge.fitness, "E": compass.fitness}
+        )
+        if best is None or compass.fitness > best[2].fitness:
+            best = (x, ridge, compass)
+    assert best is not None  # candidates holds at least one plan
+    x, ridge, compass = best
+    improvements = [
+        *ridge.improvements,
+        *((ridge.evaluations + n, e) for n, e in compass.improvements),
+    ]
     record = {
-        "E_unpolished": result.start_fitness,
-        "E_polished": result.fitness,
-        "evaluations": result.evaluations,
-        "converged": result.converged,
-        "improvements": [{"evaluations": n, "E": e} for n, e in result.improvements],
+        "method": "cobyqa+compass",
+        "E_unpolished": candidates[0].indices.E,
+        "E_polished": max(compass.fitness, candidates[0].indices.E),
+        "evaluations": evaluations,
+        "converged": ridge.converged and compass.converged,
+        "improvements": [{"evaluations": n, "E": e} for n, e in improvements],
+        "finalists": runs,
     }
-    if not result.improvements:
-        return start, record
-    (polished,) = evaluate_plans(space.plans(result.x[None, :]), model, settings)
+    if compass.fitness <= candidates[0].indices.E:
+        return candidates[0], record
+    (polished,) = evaluate_plans(space.plans(x[None, :]), model, settings)
     if not (isinstance(polished, Evaluation) and polished.feasible):  # not expected: guard
-        return start, record
+        return candidates[0], record
     if robust is not None and robust.violation([polished])[0] > 0.0:  # not expected: guard
-        return start, record
+        return candidates[0], record
     return polished, record
 
 
@@ -416,7 +490,8 @@ def design(
     evidence = search_evidence(result, finalists)
     evidence["search_grid"] = grid.to_dict()
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
-        polished, record = _polished(evaluation, problem.space, model, settings, problem.robust)
+        ranked = [evaluation, *(c for c in candidates if c is not evaluation)]
+        polished, record = _polished(ranked, problem.space, model, settings, problem.robust)
         if polished is not evaluation:
             evaluation, certificate = first_certified([polished, evaluation], model, settings)
         evidence["polish"] = record | {"kept": evaluation is polished}

@@ -296,8 +296,18 @@ class CMAESSettings(Record):
     share; 0 runs every restart the budget allows."""
     polish: bool = True
     """Polish the best plan by compass search on the program's grid after the search."""
+    polish_finalists: int = Field(1, ge=1, le=100)
+    """Densely feasible plans polished, best first; the best polished one is kept."""
+    polish_radius: Finite = Field(0.05, gt=0.0, le=1.0)
+    """First trust-region radius of the COBYQA polish on the constraint margins, as a share of
+    each parameter's range."""
+    polish_min_radius: Finite = Field(1e-3, gt=0.0, le=1.0)
+    """The COBYQA polish stops (converged) once its radius is below this share of the range."""
+    polish_ridge_max_evaluations: int = Field(300, ge=1, le=1_000_000)
+    """Evaluation budget of the COBYQA polish of one plan (on the program's grid)."""
     polish_step: Finite = Field(0.02, gt=0.0, le=1.0)
-    """First compass step, as a share of each parameter's range."""
+    """First step of the compass polish that follows COBYQA, as a share of each parameter's
+    range."""
     polish_min_step: Finite = Field(0.0025, gt=0.0, le=1.0)
     """The polish stops (converged) once its step is below this share of the range."""
     polish_max_evaluations: int = Field(300, ge=1, le=1_000_000)
@@ -307,6 +317,8 @@ class CMAESSettings(Record):
     def _polish_steps(self) -> CMAESSettings:
         if self.polish_min_step > self.polish_step:
             raise ValueError("polish_min_step must not exceed polish_step")
+        if self.polish_min_radius > self.polish_radius:
+            raise ValueError("polish_min_radius must not exceed polish_radius")
         return self
 
 
