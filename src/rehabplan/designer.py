@@ -280,12 +280,6 @@ def design_problem(
     )
 
 
-def _periodic(settings: Settings) -> tuple[str, ...]:
-    """The force's angle about z when its search range is the whole circle, else none."""
-    low, high = settings.search.force_rz_deg
-    return (PERIODIC,) if high - low >= 360.0 * (1.0 - 1e-12) else ()
-
-
 def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Termination]:
     if optimizer is Optimizer.GA:
         ga = settings.ga
@@ -309,7 +303,6 @@ def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Ter
         initial_samples=cm.initial_samples,
         run_tolerance=cm.run_tolerance,
         restart_gain=cm.restart_gain or None,
-        periodic=_periodic(settings),
     )
     return algorithm, any_of(MaxEvaluations(cm.max_evaluations), MaxGenerations(cm.max_generations))
 

@@ -23,11 +23,6 @@ range (``cma``'s ``tolx``; its own default, 1e-11, lets a run crawl on long afte
 changing), and ``restart_gain`` ends the whole search at the first restart whose best feasible
 E improved the best of all earlier runs by less than that share: the convergence rule of the
 design (one further restart did not improve E).
-
-Periodic parameters (``periodic``, e.g. an angle whose box is one whole turn) are searched
-without bounds in ``u`` and wrapped, ``x = lower + (upper - lower) (u mod 1)``: a box puts a
-seam somewhere on the circle, and an optimum on the seam (the designed force's direction lies
-at ±180°) would otherwise sit in two corners of the box, with CMA-ES crawling along a bound.
 """
 
 from __future__ import annotations
@@ -89,9 +84,6 @@ class CMAES:
         Stop at the end of the first restart whose best feasible E is less than
         ``restart_gain * |best|`` above the best of the earlier runs, >= 0; ``None`` runs every
         restart.
-    periodic : tuple of str
-        Names of the parameters whose box is one period (searched unbounded and wrapped;
-        default none). A name the problem does not have is ignored.
     """
 
     sigma0: float = 0.3
@@ -101,7 +93,6 @@ class CMAES:
     initial_samples: int = 0
     run_tolerance: float | None = None
     restart_gain: float | None = None
-    periodic: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if isinstance(self.sigma0, bool) or not isinstance(self.sigma0, (int, float)):
@@ -130,8 +121,6 @@ class CMAES:
         gain = self.restart_gain
         if gain is not None and not (isinstance(gain, (int, float)) and gain >= 0.0):
             raise ConfigError(f"restart_gain must be None or >= 0, got {gain!r}")
-        if not all(isinstance(name, str) for name in self.periodic):
-            raise ConfigError(f"periodic must be parameter names, got {self.periodic!r}")
 
     def start(self, space: ParameterSpace, rng: np.random.Generator) -> CMAESRun:
         """Begin a run on ``space`` drawing all randomness from ``rng``."""
@@ -151,7 +140,6 @@ class CMAESRun:
         self._restarts_done = 0
         self.stop_reason: str | None = None
         self._population_size = settings.population_size
-        self._periodic = np.array([name in settings.periodic for name in space.names])
         self._es: cma.CMAEvolutionStrategy | None = None
         self._sample: FloatArray = np.empty((0, space.dimension))
         self._asked: list[FloatArray] = []
@@ -177,14 +165,8 @@ class CMAESRun:
             self._es = self._new_strategy(self._rng.random(self._space.dimension))
 
     def _new_strategy(self, x0: FloatArray) -> cma.CMAEvolutionStrategy:
-        bounds: list[object] = [0.0, 1.0]
-        if self._periodic.any():
-            bounds = [
-                [None if w else 0.0 for w in self._periodic],
-                [None if w else 1.0 for w in self._periodic],
-            ]
         options: dict[str, object] = {
-            "bounds": bounds,
+            "bounds": [0.0, 1.0],
             "seed": np.nan,
             "randn": self._randn,
             "verbose": -9,
@@ -203,7 +185,6 @@ class CMAESRun:
         if self._es is not None:
             self._asked = self._es.ask()
             u = np.array(self._asked)
-            u = np.where(self._periodic, np.mod(u, 1.0), u)
         return self._space.lower * (1.0 - u) + self._space.upper * u
 
     def _record(self, evaluated: Evaluated) -> None:
