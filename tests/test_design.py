@@ -226,7 +226,7 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     kept = polish["E_polished"] if polish["kept"] else polish["E_unpolished"]
     assert runs[0].designed.indices.E == pytest.approx(kept, rel=1e-9)
     assert polish["kept"] or search["rate_certificate"]["passed"]
-    assert polish["method"] == "cobyqa+compass" and polish["evaluations"] > 0
+    assert polish["method"] == "compass+cobyqa+compass" and polish["evaluations"] > 0
     assert search["convergence"]["converged"] is False  # one run: no restart to confirm it
     assert all(f["feasible_dense"] for f in search["finalists"])
     rate = search["rate_certificate"]  # recorded whether or not this coarse design passes it

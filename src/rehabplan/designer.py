@@ -362,24 +362,21 @@ def _plan_of(evaluation: Evaluation) -> Plan:
 
 def _polish_one(
     margin: MarginDesignProblem, start: Evaluation, settings: Settings
-) -> tuple[np.ndarray, PolishResult, PolishResult]:
-    """The ridge (COBYQA) polish of ``start`` on the margins, then the compass polish of its
-    result (the certificate: no coordinate step improves E at its resolution)."""
+) -> tuple[np.ndarray, float, list[PolishResult]]:
+    """Polish ``start``: compass search, the ridge (COBYQA) polish of its result on the
+    margins, and a compass search of that (the certificate: no coordinate step improves E at
+    its resolution).  Returns the plan (in the search box), its E and the three results."""
     cm = settings.cmaes
-    x0 = margin.problem.space.vector(_plan_of(start))
+    compass = CompassPolish(cm.polish_step, cm.polish_min_step, cm.polish_max_evaluations)
+    first = polish(margin, margin.problem.space.vector(_plan_of(start)), start.indices.E, compass)
     ridge = ridge_polish(
         margin,
-        x0,
-        start.indices.E,
+        first.x,
+        first.fitness,
         RidgePolish(cm.polish_radius, cm.polish_min_radius, cm.polish_ridge_max_evaluations),
     )
-    compass = polish(
-        margin,
-        ridge.x,
-        ridge.fitness,
-        CompassPolish(cm.polish_step, cm.polish_min_step, cm.polish_max_evaluations),
-    )
-    return margin.in_box(compass.x[None, :])[0], ridge, compass
+    last = polish(margin, ridge.x, ridge.fitness, compass)
+    return margin.in_box(last.x[None, :])[0], last.fitness, [first, ridge, last]
 
 
 def _polished(
@@ -396,31 +393,32 @@ def _polished(
     cm = settings.cmaes
     context = Context.build(model, settings, least_squares=False)
     dense = DesignProblem(model, settings, space, context, settings, context, robust)
-    best, evaluations, runs = None, 0, []
+    best: tuple[np.ndarray, float, list[PolishResult]] | None = None
+    runs, total = [], 0
     for start in candidates[: cm.polish_finalists]:
-        x, ridge, compass = _polish_one(MarginDesignProblem.around(dense, start), start, settings)
-        evaluations += ridge.evaluations + compass.evaluations
+        polished = _polish_one(MarginDesignProblem.around(dense, start), start, settings)
+        total += sum(stage.evaluations for stage in polished[2])
         runs.append(
-            {"E_start": ridge.start_fitness, "E_ridge": ridge.fitness, "E": compass.fitness}
+            {"E_start": start.indices.E, "E_stages": [stage.fitness for stage in polished[2]]}
         )
-        if best is None or compass.fitness > best[2].fitness:
-            best = (x, ridge, compass)
+        if best is None or polished[1] > best[1]:
+            best = polished
     assert best is not None  # candidates holds at least one plan
-    x, ridge, compass = best
-    improvements = [
-        *ridge.improvements,
-        *((ridge.evaluations + n, e) for n, e in compass.improvements),
-    ]
+    x, fitness, stages = best
+    improvements, done = [], 0
+    for stage in stages:
+        improvements += [(done + n, e) for n, e in stage.improvements]
+        done += stage.evaluations
     record = {
-        "method": "cobyqa+compass",
+        "method": "compass+cobyqa+compass",
         "E_unpolished": candidates[0].indices.E,
-        "E_polished": max(compass.fitness, candidates[0].indices.E),
-        "evaluations": evaluations,
-        "converged": ridge.converged and compass.converged,
+        "E_polished": max(fitness, candidates[0].indices.E),
+        "evaluations": total,
+        "converged": all(stage.converged for stage in stages[1:]),
         "improvements": [{"evaluations": n, "E": e} for n, e in improvements],
         "finalists": runs,
     }
-    if compass.fitness <= candidates[0].indices.E:
+    if fitness <= candidates[0].indices.E:
         return candidates[0], record
     (polished,) = evaluate_plans(space.plans(x[None, :]), model, settings)
     if not (isinstance(polished, Evaluation) and polished.feasible):  # not expected: guard
