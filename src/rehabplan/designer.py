@@ -396,13 +396,13 @@ def _polished(
     best: tuple[np.ndarray, float, list[PolishResult]] | None = None
     runs, total = [], 0
     for start in candidates[: cm.polish_finalists]:
-        polished = _polish_one(MarginDesignProblem.around(dense, start), start, settings)
-        total += sum(stage.evaluations for stage in polished[2])
+        outcome = _polish_one(MarginDesignProblem.around(dense, start), start, settings)
+        total += sum(stage.evaluations for stage in outcome[2])
         runs.append(
-            {"E_start": start.indices.E, "E_stages": [stage.fitness for stage in polished[2]]}
+            {"E_start": start.indices.E, "E_stages": [stage.fitness for stage in outcome[2]]}
         )
-        if best is None or polished[1] > best[1]:
-            best = polished
+        if best is None or outcome[1] > best[1]:
+            best = outcome
     assert best is not None  # candidates holds at least one plan
     x, fitness, stages = best
     improvements, done = [], 0
