@@ -1,13 +1,13 @@
 """A constrained local polish that follows the constraints' ridge: COBYQA on the margins.
 
-The designed optimum lies where several constraints meet (the knee shear, the robot force and
-the reserve torque at their limits), each a maximum over the cycle's samples.  A compass
-search there steps along the coordinate axes, almost every step leaves the feasible set, and it
-halves its step until it stops on the ridge far from the optimum ("converged" at its
-resolution).  COBYQA (Ragonneau and Zhang, SciPy's ``minimize(method="COBYQA")``) builds
-quadratic models of E and linear models of every constraint margin from the same evaluations
-and moves along the intersection of the active constraints, so it climbs the ridge rather than
-bouncing off it.
+Where an optimum lies on constraints that meet at an angle to the coordinate axes (limits
+that are each a maximum over the cycle's samples, bounds of the acceleration shares and the
+period), a compass search steps along the axes, most steps leave the feasible set, and it halves
+its step until it stops on the ridge short of the optimum ("converged" at its resolution).
+COBYQA (Ragonneau and Zhang, SciPy's ``minimize(method="COBYQA")``) builds quadratic models of
+E and linear models of every constraint margin from the same evaluations and moves along the
+intersection of the active constraints.  The design runs it between two compass searches
+(:func:`rehabplan.designer.design`; the measurements are in ``docs/method.md``).
 
 The polish runs in normalised coordinates ``u`` in [0, 1]^n (``x = lower + (upper - lower) u``)
 and maximises ``E / |E0|`` subject to every normalised margin ``>= 0``.  COBYQA may visit
