@@ -6,7 +6,8 @@ The pieces are separate and :func:`search` only wires them::
     result = search(problem, GeneticAlgorithm(), seed=7, termination=paper_termination())
 
 Modules: ``problem`` (protocol, validation, Deb's ranking), ``coding`` (7-bit strings),
-``ga`` (the paper's GA), ``cmaes`` (CMA-ES), ``termination``, ``result``, ``driver``
+``ga`` (the paper's GA), ``cmaes`` (CMA-ES), ``polish`` (compass search) and ``ridge`` (COBYQA
+on the constraint margins), the local polishes, ``termination``, ``result``, ``driver``
 (:func:`search`) and ``progress`` (a rich progress bar; rich is imported only when it is used).
 """
 
