@@ -173,9 +173,12 @@ def test_scenario_models_are_the_sampler_s() -> None:
 @pytest.mark.slow
 def test_zero_spread_robust_design_is_the_nominal_design() -> None:
     """With every spread off, each scenario is the nominal model: the search takes the same
-    path and the program is the nominal one, its record showing every scenario feasible."""
-    nominal = design(PATIENT, settings_from_dict(QUICK), seed=0)
-    settings = settings_from_dict({**QUICK, "robust": {"scenarios": 2}, "uncertainty": OFF})
+    path and the program is the nominal one, its record showing every scenario feasible.  The
+    polish is off in both: its margin view gives the robust violation a constraint column of
+    its own (zero here), which changes COBYQA's path though not the feasible set."""
+    quick = {**QUICK, "cmaes": {"polish": False}}
+    nominal = design(PATIENT, settings_from_dict(quick), seed=0)
+    settings = settings_from_dict({**quick, "robust": {"scenarios": 2}, "uncertainty": OFF})
     robust = design(PATIENT, settings, seed=0)
     assert robust.designed.indices.E == nominal.designed.indices.E
     record = robust.to_dict()["search"]["robust"]
