@@ -10,6 +10,7 @@ Units are SI: N, N·m, m.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TypeVar
@@ -96,30 +97,6 @@ def _search_step(
     return None
 
 
-def _restore(
-    solve: Callable[[np.ndarray, tuple[np.ndarray | None, ...]], tuple[KneeState | None, ...]],
-    force: np.ndarray,
-    starts: tuple[np.ndarray | None, ...],
-) -> tuple[np.ndarray, tuple[KneeState, ...]] | None:
-    """The force nearest ``force`` (N) along :data:`SEARCH_DIRECTIONS`, at the shortest of
-    :data:`SEARCH_STEPS_N`, at which every state is certified (the muscles balance it), the
-    least worst shear among those at that distance, with the states there; ``None`` if none
-    within the longest step is."""
-    for size in SEARCH_STEPS_N:
-        best: tuple[np.ndarray, tuple[KneeState, ...]] | None = None
-        best_N = np.inf
-        for direction in SEARCH_DIRECTIONS:
-            trial = _all_present(solve(force + size * direction, starts))
-            if trial is None:
-                continue
-            value = max(r.magnitude_N for r in trial)
-            if value < best_N:
-                best, best_N = (force + size * direction, trial), value
-        if best is not None:
-            return best
-    return None
-
-
 def correct_force(
     knee: KneeShearModel,
     states: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...],
@@ -145,7 +122,7 @@ def correct_force(
     it a force 20 N away that brings the shear to zero went unfound and a perturbation ended in
     a stop (issue 18).  When the muscles cannot balance the base force in some state at all,
     the same pattern finds the nearest force at which they can and the steps start there
-    (:func:`_restore`; a voluntary push on the demo program stopped for want of it, the
+    (:func:`_search_step` with no bound on the worst shear; a voluntary push on the demo program stopped for want of it, the
     measured state certifiable at 17 N under the last command's force).  Steps stop once every state is
     within the target, or after ``iterations``; the
     force is accepted when every state is then within the limit (a correction that has not
@@ -192,7 +169,7 @@ def correct_force(
         # the muscles cannot balance the base force in some state (a push or a flung leg
         # that the program's force no longer suits): restart from the nearest force at which
         # they can, if there is one (issue 18)
-        restored = _restore(solve, force, tuple(warm))
+        restored = _search_step(solve, force, tuple(warm), math.inf)
         if restored is None:
             return ForceCorrection(
                 force,
@@ -202,7 +179,8 @@ def correct_force(
                 False,
                 UNCERTIFIED,
             )
-        force, results = restored
+        step, results = restored
+        force = force + step
         corrected = True
     sizes = np.array([r.magnitude_N for r in results])
     aim = 0.98 * target_N
