@@ -71,7 +71,8 @@ class RidgePolish:
         The polish stops once the radius is below this share, in (0, initial_radius]
         (default 1e-3).
     max_evaluations : int
-        Evaluation budget, >= 2 n + 2 (COBYQA's first model needs 2 n + 1 plans; default 300).
+        Evaluation budget, >= 1 (default 300); COBYQA's first model takes 2 n + 1 plans, so a
+        budget below 2 n + 2 ends before the polish moves.
     """
 
     initial_radius: float = 0.05
