@@ -755,6 +755,9 @@ def test_stop_comes_to_rest_within_the_limits() -> None:
     rows=st.lists(st.lists(st.floats(-5, 5), min_size=3, max_size=3), min_size=1, max_size=3),
     bounds=st.lists(st.floats(-5, 5), min_size=3, max_size=3),
 )
+# near-parallel normals: the exact least-norm step is ~1e135 long, its active set's Gram
+# matrix singular to working precision
+@example(rows=[[0.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 0.0, -1.05e-135]], bounds=[0.0, 0.0, -1.0])
 def test_min_norm_step_is_the_least_norm_feasible_step(
     rows: list[list[float]], bounds: list[float]
 ) -> None:

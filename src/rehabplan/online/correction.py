@@ -60,6 +60,7 @@ def _all_present(items: tuple[_T | None, ...]) -> tuple[_T, ...] | None:
     return present if len(present) == len(items) else None
 
 
+_EPS = float(np.finfo(float).eps)
 SEARCH_STEPS_N = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
 """Step lengths (N) of :func:`correct_force`'s derivative-free fallback, shortest first (the
 force changes as little as it can)."""
@@ -243,6 +244,11 @@ def min_norm_step(rows: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
     by trying the active sets in order of size; ``None`` if none is feasible (contradictory
     constraints).
 
+    An active set whose Gram matrix ``A Aᵀ`` is singular to working precision (its smallest
+    eigenvalue at most ``k ε`` times its largest) counts as dependent, like an exactly
+    singular one: a smaller set stands for it, or none does.  Near-parallel normals otherwise
+    gave a step ~1e135 long whose feasibility was only relative to its own size (issue 18).
+
     Parameters
     ----------
     rows : numpy.ndarray
@@ -260,6 +266,11 @@ def min_norm_step(rows: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
                 a = rows[list(active)]
                 gram = a @ a.T
                 try:
+                    eigenvalues = np.linalg.eigvalsh(gram)
+                    if eigenvalues[0] <= size * _EPS * eigenvalues[-1]:
+                        # singular to working precision: its solve would carry no correct
+                        # digit, and its step could be astronomically long
+                        raise np.linalg.LinAlgError("dependent normals")
                     mult = solve_spd(gram, bounds[list(active)])
                 except np.linalg.LinAlgError:
                     continue  # dependent normals: a smaller active set stands for them
