@@ -24,7 +24,8 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    the safe bound that such a wait brings within it re-plans instead of stopping.
 3. **Correct the force**: from the program's designed force at this time, the force nearest
    to it for which the model-predicted knee shear is within ``knee_shear_N`` (aiming at
-   ``knee_shear_N − shear_margin_N``) both in the measured state and in the commanded state
+   ``knee_shear_N − shear_margin_N``, and ``recovery_margin_N`` lower from a re-plan until
+   ``recovery_settle_s`` after the rejoin) both in the measured state and in the commanded state
    (each with the commanded acceleration), by the knee model's force slope
    (:func:`~rehabplan.online.correction.correct_force`).  Without them a leg
    lagging its target by under a degree carried 2 N·m of plate moment that the certificate
@@ -34,11 +35,14 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    previous step's correction, decayed toward the design (time constant ``force_relax_s`` at
    1 kHz) while the shear has room (below :data:`RELAX_BELOW` of the target), so the force
    changes smoothly and returns to the design once the shear allows.  When no force found
-   brings the predicted shear within the limit, the corrector stops; only if the operator set
-   ``ride_out_s`` > 0 (off by default) and the excess is at most ``ride_out_excess_N``, the
-   least-shear force is commanded (the correction continuing from
-   it) for up to ``ride_out_s`` before the corrector stops: a perturbation's transient peak
-   is ridden out, logged, its excess recorded in the commanded shear.
+   brings the predicted shear within the limit: if the operator set ``ride_out_s`` > 0 (off
+   by default) and the excess is at most ``ride_out_excess_N``, the least-shear force is
+   commanded (the correction continuing from it) for up to ``ride_out_s``: a perturbation's
+   transient peak is ridden out, logged, its excess recorded in the commanded shear.
+   Otherwise, and when no blend back to the program respects the limits, the corrector
+   **pauses** near the leg until the patient relaxes, then rejoins the program
+   (:mod:`~rehabplan.online.pausing`, ``pause_max_s``), if the pause is certified within
+   the limit; it stops if not.
 4. **Fail safe**: any fault — a sensor value that is NaN, stale, out of range or jumps
    impossibly, a force over the robot's limit, a deviation beyond the safe bound, no
    certifiable force or blend, an explicit :meth:`Corrector.request_stop`, or an exception
@@ -74,10 +78,11 @@ from rehabplan.online.path import (
     geometric_durations,
     plan_blend,
 )
+from rehabplan.online.pausing import Pause, Pausing
 from rehabplan.online.records import STOPPING, Command, Event, Measurement, State
 from rehabplan.online.robust_margin import run_time_shear_margin_N
 from rehabplan.online.settings import OnlineSettings
-from rehabplan.online.stopping import SafeStopping, Stop
+from rehabplan.online.stopping import Stop
 from rehabplan.program import DesignedProgram
 from rehabplan.units import DEG
 
@@ -87,7 +92,7 @@ the target; closer to it, the correction is held (relaxing would push the shear 
 target and cost a correction step at every control step)."""
 
 
-class Corrector(JointEstimation, SafeStopping):
+class Corrector(JointEstimation, Pausing):
     """The run-time layer that corrects a program's force and trajectory.
 
     Parameters
@@ -155,6 +160,11 @@ class Corrector(JointEstimation, SafeStopping):
         )
         if self.shear_target_N <= 0.0:
             raise ConfigError("online: shear_margin_N must be below limits.knee_shear_N")
+        if self.shear_target_N - online.recovery_margin_N <= 0.0:
+            raise ConfigError(
+                f"online: recovery_margin_N = {online.recovery_margin_N:g} leaves no shear target "
+                f"(the target is {self.shear_target_N:g} N)"
+            )
         self.max_force_N = settings.robot.max_force_N
         self.knee = knee or KneeShearModel(
             KneeTable.build(evaluation, model, settings, online), model, settings
@@ -194,8 +204,10 @@ class Corrector(JointEstimation, SafeStopping):
         self._hold_warm: np.ndarray | None = None
         self._rest = self.posture[self.joints].copy()
         self._blend: Segment | None = None
+        self._pause: Pause | None = None
         self.replans = 0
         self._riding_since: float | None = None
+        self._recovering_until = -math.inf
         # estimator state
         self._ts: float | None = None
         self._t_last: float | None = None
@@ -252,6 +264,8 @@ class Corrector(JointEstimation, SafeStopping):
         fault = self._estimate(t, measured)
         if fault is not None:
             return self._fail_safe(t, fault)
+        if self._state is State.PAUSED:
+            return self._pause_step(t)
         q_est, qd_est = self._q_now, self._qd_est
         q_prog = self.path.state(t)
         deviation = max_abs_difference(q_est, q_prog[0])
@@ -311,7 +325,7 @@ class Corrector(JointEstimation, SafeStopping):
                     self._blend_limits,
                 )
             if blend is None:
-                return self._fail_safe(
+                return self._pause_or_stop(
                     t,
                     "no path back to the program respects the speed, acceleration and range limits",
                 )
@@ -332,11 +346,16 @@ class Corrector(JointEstimation, SafeStopping):
             )
         elif self._blend is None:
             self._set_state(t, State.TRACKING, "rejoined the program")
+        if self._blend is not None:
+            self._recovering_until = t + self.online.recovery_settle_s
+        target = self.shear_target_N - (
+            self.online.recovery_margin_N if t <= self._recovering_until else 0.0
+        )
         q_cmd, qd_cmd, qdd_cmd = reference
         design = self.design_force(t)
         # start from the last step's correction, relaxing back to the design
         # (held while the shear is close to the target, where relaxing would only be undone)
-        binding = self._last_shear >= RELAX_BELOW * self.shear_target_N
+        binding = self._last_shear >= RELAX_BELOW * target
         base = design + (1.0 if binding else self._relax) * self._offset
         states: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...] = (
             (q_est, qd_est, qdd_cmd),
@@ -351,7 +370,7 @@ class Corrector(JointEstimation, SafeStopping):
             self.knee,
             states,
             base,
-            self.shear_target_N,
+            target,
             self.shear_limit_N,
             self.max_force_N,
             self._warm[: len(states)],
@@ -364,7 +383,7 @@ class Corrector(JointEstimation, SafeStopping):
                 self.knee,
                 states[:1],
                 base,
-                self.shear_target_N,
+                target,
                 self.shear_limit_N,
                 self.max_force_N,
                 self._warm[:1],
@@ -376,7 +395,7 @@ class Corrector(JointEstimation, SafeStopping):
         )
         if not correction.ok:
             if not self._ride_out(t, correction):
-                return self._fail_safe(t, correction.reason)
+                return self._pause_or_stop(t, correction.reason)
         elif self._riding_since is not None:
             self._set_state(
                 t,

@@ -32,6 +32,7 @@ from rehabplan.units import DEG
 
 SHADES = {
     State.CORRECTING: "#fde9b8",
+    State.PAUSED: "#e4d7f2",
     State.SAFE_STOP: "#f7c6c6",
     State.HOLDING: "#dcdcdc",
     State.LOWERING: "#cfe3f5",

@@ -16,6 +16,9 @@ class State(str, Enum):
     """Following the program."""
     CORRECTING = "correcting"
     """Following a re-planned blend back to the program."""
+    PAUSED = "paused"
+    """At rest near the leg after a failed correction or blend, waiting for the patient to
+    relax before rejoining the program (:mod:`rehabplan.online.pausing`)."""
     SAFE_STOP = "safe_stop"
     """Decelerating to rest after a fault, the added force ramping to zero."""
     HOLDING = "holding"

@@ -46,6 +46,15 @@ class OnlineSettings(Record):
     program on its clock that a nearby phase brings within the bound re-plans too."""
     rejoin_step_s: Finite = Field(0.01, gt=0.0, le=1.0)
     """Grid step of that phase search (s)."""
+    recovery_margin_N: Finite = Field(2.0, ge=0.0, le=20.0)
+    """Extra room below the shear target while the leg recovers from a perturbation (N): from
+    a re-plan until ``recovery_settle_s`` after the corrector is back on the program, the
+    corrected force aims at ``knee_shear_N − shear_margin_N − recovery_margin_N``.  The leg
+    springing back to the commanded path lags and rings about it then, and the certificate
+    of its measured state (with the commanded acceleration and no plate moment) misses up to
+    ~5 N of its shear where the program's shear rises steeply (issue 18)."""
+    recovery_settle_s: Finite = Field(1.0, ge=0.0, le=10.0)
+    """How long after the rejoin the recovery margin is kept (s)."""
     ride_out_s: Finite = Field(0.0, ge=0.0, le=5.0)
     """Longest time the corrector goes on when no force it finds brings the predicted knee
     shear within the limit, with the least-shear force it found (the correction continuing
@@ -57,6 +66,17 @@ class OnlineSettings(Record):
     ride_out_excess_N: Finite = Field(0.5, ge=0.0, le=5.0)
     """Largest predicted excess over the knee-shear limit that is ridden out (N), when
     ``ride_out_s`` > 0; a larger one stops at once."""
+    pause_max_s: Finite = Field(3.0, ge=0.0, le=60.0)
+    """Longest pause (s): where no force brings the predicted knee shear within the limit (a
+    ride-out aside) or no blend back to the program respects the limits, the robot comes to
+    rest near the leg, with the force corrected at zero velocity, and waits for the patient to
+    relax, then rejoins the program, instead of the safe stop, if the pause is certified within
+    the limit (:mod:`rehabplan.online.pausing`); a leg not settled within this time ends in
+    the safe stop.  0: stop at once, as before."""
+    pause_settle_rad_s: Finite = Field(0.05, gt=0.0, le=1.0)
+    """A paused leg has settled, and may rejoin the program, once every exercised joint moves
+    slower than this (rad/s) within ``same_state_deg`` of the pause's posture: a leg still
+    springing back (0.3 rad/s) rejoined into 28 N on the demo program."""
     blend_min_s: Finite = Field(0.25, gt=0.0, le=10.0)
     """Shortest re-planned blend back to the program (s)."""
     blend_max_s: Finite = Field(4.0, gt=0.0, le=30.0)
