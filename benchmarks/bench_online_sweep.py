@@ -9,7 +9,9 @@ Each runs every perturbation scenario (``knee_extensor_spasm``, ``sudden_flexion
 and each run is judged by :func:`rehabplan.online.sweep.verdict`: back in ``tracking`` at the
 end, the largest certified (commanded) shear while moving, the largest simulated-leg shear
 outside the disturbance and its 0.4 s spring-back (a stop's deceleration excluded), and why a
-run stopped.  Runs that miss the criterion are listed one by one.
+run stopped or paused.  Runs that miss the criterion are listed one by one.  Same-run
+baseline: the sweep again with the corrector's pause and recovery margin off
+(``pause_max_s = 0``, ``recovery_margin_N = 0``).
 
 Also the cost of ``[robot] online_margin_N`` (2 N): each program's plan re-evaluated (its force
 redesigned) with the margin at 0, E and η against the program's own.
@@ -44,7 +46,7 @@ from rehabplan.cli.design import DEMO_SEED  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
 from rehabplan.evaluation.plans import evaluate_plans  # noqa: E402
 from rehabplan.evaluation.records import Evaluation  # noqa: E402
-from rehabplan.online import SimulationSettings  # noqa: E402
+from rehabplan.online import OnlineSettings, SimulationSettings  # noqa: E402
 from rehabplan.online.sweep import (  # noqa: E402
     ACTUAL_TOLERANCE_N,
     PERTURBATIONS,
@@ -86,9 +88,10 @@ def _row(label: str, name: str, runs: list[RunVerdict], limit: float) -> str:
     settled = [v.settled_peak_N for v in runs]
     nominal = [v.reference_peak_N for v in runs]
     stopped = sum(v.stopped is not None for v in runs)
+    paused = sum(v.paused > 0 for v in runs)
     return (
         f"| {label} | {name} | {back}/{len(runs)} | {command:.1f} | {min(settled):.1f}–{max(settled):.1f} "
-        f"| {min(nominal):.1f}–{max(nominal):.1f} | {stopped} | {meets}/{len(runs)} | {relative}/{len(runs)} |"
+        f"| {min(nominal):.1f}–{max(nominal):.1f} | {paused} | {stopped} | {meets}/{len(runs)} | {relative}/{len(runs)} |"
     )
 
 
@@ -105,6 +108,11 @@ def _miss(label: str, v: RunVerdict, limit: float) -> str:
         )
     return f"- {label}, {v.scenario}, seed {v.seed}: " + "; ".join(why)
 
+
+BASELINE = OnlineSettings(pause_max_s=0.0, recovery_margin_N=0.0)
+"""The same-run baseline: the corrector without the pause and the recovery margin (session 7's
+behaviour)."""
+BASELINE_LABEL = "no pause or recovery margin"
 
 PROGRAMS = {
     "demo": f"demo (CMA-ES, seed {DEMO_SEED})",
@@ -133,8 +141,14 @@ def _sweep_program(
     cpu = time.process_time()
     logs = perturbation_sweep(program, seeds, sim=sim)
     cpu = time.process_time() - cpu
+    base_cpu = time.process_time()
+    baseline = perturbation_sweep(program, seeds, sim=sim, online=BASELINE)
+    base_cpu = time.process_time() - base_cpu
     nominal = dict(logs["nominal"])
     rows, misses = [], []
+    for name in PERTURBATIONS:
+        runs = [verdict(log, seed, nominal[seed]) for seed, log in baseline[name]]
+        rows.append(_row(f"{label}, {BASELINE_LABEL}", name, runs, limit))
     for name in PERTURBATIONS:
         runs = [verdict(log, seed, nominal[seed]) for seed, log in logs[name]]
         rows.append(_row(label, name, runs, limit))
@@ -142,7 +156,7 @@ def _sweep_program(
     e0, eta0, e2, eta2 = margin_cost(program)
     cost = (
         f"| {label} | {program.designed.cycle.period:.2f} | {e0:.4g} | {e2:.4g} | {100 * (e2 / e0 - 1):+.1f} % "
-        f"| {100 * eta0:.2f} % | {100 * eta2:.2f} % | {cpu:.0f} |"
+        f"| {100 * eta0:.2f} % | {100 * eta2:.2f} % | {cpu:.0f} | {base_cpu:.0f} |"
     )
     print(label, "done", flush=True)
     return rows, misses, cost
@@ -185,12 +199,14 @@ def main() -> None:
             "`nominal` in lockstep with the same sensor and muscle noise (common random numbers); "
             "*meet over nominal* measures the settled shear against max(25 N, the nominal run's "
             "peak on the same steps) + 2 N: what the perturbation and the recovery add, the "
-            "patient's own muscle noise (0.3 N·m) set aside.",
+            "patient's own muscle noise (0.3 N·m) set aside. *Paused*: runs in which the corrector "
+            "paused (`[online] pause_max_s`) instead of stopping. Baseline, same run: the corrector "
+            "with `pause_max_s = 0` and `recovery_margin_N = 0`.",
             f"Machine: {platform.machine()}, Python {sys.version.split()[0]}, numpy {np.__version__}, "
             "one thread, a shared 2-core VM.",
             "",
-            "| program | scenario | back to tracking | peak certified shear (N) | simulated shear, settled, range over seeds (N) | nominal run, same steps (N) | runs that stopped | meet | meet over nominal |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+            "| program | scenario | back to tracking | peak certified shear (N) | simulated shear, settled, range over seeds (N) | nominal run, same steps (N) | runs that paused | runs that stopped | meet | meet over nominal |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
             *rows,
             "",
             "Runs that miss the criterion:" if misses else "Every run meets the criterion.",
@@ -200,8 +216,8 @@ def main() -> None:
             "Cost of `[robot] online_margin_N` = 2 N: each program's plan re-evaluated (force "
             "redesigned) with the margin at 0 (baseline) and as designed.",
             "",
-            "| program | period (s) | E, margin 0 (N·s) | E, margin 2 N (N·s) | ΔE | η, margin 0 | η, margin 2 N | sweep CPU (s) |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|",
+            "| program | period (s) | E, margin 0 (N·s) | E, margin 2 N (N·s) | ΔE | η, margin 0 | η, margin 2 N | sweep CPU (s) | baseline sweep CPU (s) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
             *costs,
             "",
             f"Total wall time {time.perf_counter() - total:.0f} s (designs included unless reused), "

@@ -41,7 +41,7 @@ from rehabplan.online import (
     plan_stop,
     simulate,
 )
-from rehabplan.online.correction import min_norm_step, relaxed_hold_force
+from rehabplan.online.correction import ForceCorrection, min_norm_step, relaxed_hold_force
 from rehabplan.online.path import CHECK_POINTS, exact_range, within_limits
 from rehabplan.online.records import STOPPING
 from rehabplan.online.sweep import (
@@ -1015,13 +1015,120 @@ def test_a_stop_holds_then_lowers_the_leg_within_the_limits(program, knee, lower
     assert np.abs(log.q_command[-1] - start).max() > 1.0 * DEG
 
 
+RELEASE_WINDOW_S = 0.01
+"""Window over which the commanded force's rate of change is judged (s): short against the
+leg's response under the stiff hold (a shank and foot of ~4 kg on 20 kN/m: a natural period of
+~0.09 s), long against the control period, over which the hold redesigned at every step of
+the descent may catch up with the posture by a fraction of a newton."""
+
+
 def test_the_force_changes_continuously_through_the_stop_and_descent(lowered) -> None:
-    """No sudden release: the commanded force steps by less than 2 N per control cycle through
-    the stop's ramp, the hold and the descent (the hold redesigned at every step follows its
-    basin: docs/method.md, section 17)."""
+    """No sudden release: through the stop's ramp, the hold and the descent the commanded force
+    never changes faster, over :data:`RELEASE_WINDOW_S`, than the stop's own ramp could change
+    it: the whole span of the forces commanded through the stop (the diagonal of their
+    bounding box, at least the ramp's change) over ``force_ramp_s``, the ramp's shortest
+    duration.  The ramp itself is exactly within it; a release of a tenth of the held force
+    in a window is not."""
     log = lowered
     assert State.LOWERING in log.state
+    first = int(np.argmax([s in STOPPING for s in log.state]))
+    force = log.force_command_N[first - 1 :]
+    dt = float(log.time_s[1] - log.time_s[0])
+    window = max(1, round(RELEASE_WINDOW_S / dt))
+    span = float(np.linalg.norm(np.ptp(force, axis=0)))
+    change = np.linalg.norm(force[window:] - force[:-window], axis=1)
+    ramp_s = OnlineSettings(hold_s=0.3, descent_speed_deg_s=40.0).force_ramp_s
+    assert change.max() <= span * window * dt / ramp_s + 1e-9
+    assert span > 10.0  # the hold carries the leg: the criterion is not vacuous
+
+
+def test_a_ride_out_goes_on_only_for_a_small_excess_within_its_time(program, knee, start_s):
+    """``ride_out_s`` (off by default): a correction just over the limit is ridden out, logged,
+    for at most ``ride_out_s``; a larger excess, a force over the robot's limit, or a ride-out
+    past its time is not."""
+    limit, max_force = program.settings.limits.knee_shear_N, program.settings.robot.max_force_N
+
+    def failed(excess: float, force: float = 10.0) -> ForceCorrection:
+        f = np.array([force, 0.0, 0.0])
+        return ForceCorrection(f, (limit + excess,), (None,), True, False, "over the limit")
+
+    assert not Corrector(program, knee=knee, start_s=start_s)._ride_out(start_s, failed(0.1))
+    online = OnlineSettings(ride_out_s=0.3, ride_out_excess_N=0.5)
+    corrector = Corrector(program, online, knee=knee, start_s=start_s)
+    t = start_s + 0.01
+    assert not corrector._ride_out(t, failed(0.6))
+    assert not corrector._ride_out(t, failed(0.1, force=max_force + 1.0))
+    assert not corrector.events
+    assert corrector._ride_out(t, failed(0.1))
+    assert corrector.state is State.CORRECTING
+    assert corrector.events[-1].reason.startswith("riding out a predicted knee shear 0.10 N")
+    assert corrector._ride_out(t + 0.299, failed(0.5))
+    assert not corrector._ride_out(t + 0.301, failed(0.1))
+    assert len(corrector.events) == 1  # logged once, when the ride-out began
+
+
+class PausedAt(Corrector):
+    """A corrector that pauses at ``pause_at_s`` (s) as if its correction had failed there."""
+
+    pause_at_s = math.inf
+
+    def _step(self, t: float, measured: Measurement) -> Command:
+        command = super()._step(t, measured)
+        if self.state is State.TRACKING and t >= self.pause_at_s:
+            self.pause_at_s = math.inf
+            return self._pause_or_stop(t, "a correction that failed (test)")
+        return command
+
+
+@pytest.fixture(scope="module")
+def paused(program, knee, start_s):
+    """A nominal run whose corrector pauses 0.1 s after the start, with the simulated leg's
+    shear."""
+    corrector = PausedAt(program, knee=knee, start_s=start_s)
+    corrector.pause_at_s = start_s + 0.1
+    scenario = make_scenario("nominal", program.designed.cycle.period, seed=0)
+    return simulate(
+        program, [scenario], 2.5, start_s=start_s, correctors=[corrector], actual_shear=True
+    )[0], corrector
+
+
+def test_a_pause_rests_certified_then_rejoins_the_program(program, paused) -> None:
+    """A pause comes to rest, its commanded state certified within the limit throughout, waits
+    until the leg has settled there, and rejoins the program along a blend from rest, the
+    program having waited for it; the commanded motion stays within the limits."""
+    log, corrector = paused
+    online = corrector.online
+    states = [e.state for e in log.events]
+    assert states[:3] == [State.PAUSED, State.CORRECTING, State.TRACKING], log.events
+    assert log.state[-1] is State.TRACKING
+    pausing = np.array([s is State.PAUSED for s in log.state])
+    limit = program.settings.limits.knee_shear_N
+    assert np.all(log.knee_shear_command_N[pausing] <= limit)
+    begin, resume = log.events[0].t_s, log.events[1].t_s
+    assert 0.0 < resume - begin <= online.pause_max_s
+    assert log.events[1].reason.startswith("resuming after a pause")
+    # the rejoin starts at rest, from a leg settled at the pause's posture
+    first = int(np.flatnonzero(pausing)[-1]) + 1
+    assert log.state[first] is State.CORRECTING
+    np.testing.assert_allclose(log.qd_command[first], 0.0, atol=1e-12)
+    assert np.abs(log.qd_estimate[first]).max() <= online.pause_settle_rad_s
+    # the program waited at least as long as the pause (a rejoin may wait more, never less)
+    assert log.program_delay_s[-1] >= resume - begin - 1e-9
+    speed = program.settings.limits.max_speed_deg_s * DEG
+    assert np.abs(log.qd_command).max() <= speed
+    assert np.abs(log.qdd_command).max() <= online.max_acceleration_deg_s2 * DEG
+    # the force changes continuously into and out of the pause
     assert np.abs(np.diff(log.force_command_N, axis=0)).max() < 2.0
+    assert np.nanmax(log.knee_shear_actual_N) <= limit + ACTUAL_TOLERANCE_N
+
+
+def test_without_pauses_a_failed_correction_stops(program, knee, start_s) -> None:
+    corrector = PausedAt(program, OnlineSettings(pause_max_s=0.0), knee=knee, start_s=start_s)
+    corrector.pause_at_s = start_s + 0.05
+    scenario = make_scenario("nominal", program.designed.cycle.period, seed=0)
+    simulate(program, [scenario], 0.1, start_s=start_s, correctors=[corrector])
+    assert [e.state for e in corrector.events][:1] == [State.SAFE_STOP]
+    assert corrector.events[0].reason == "a correction that failed (test)"
 
 
 def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -> None:
@@ -1036,6 +1143,10 @@ def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -
         ({"ride_out_excess_N": 6.0}, "ride_out_excess_N"),
         ({"rejoin_window_s": -1.0}, "rejoin_window_s"),
         ({"rejoin_step_s": 0.0}, "rejoin_step_s"),
+        ({"pause_max_s": -1.0}, "pause_max_s"),
+        ({"pause_settle_rad_s": 0.0}, "pause_settle_rad_s"),
+        ({"recovery_margin_N": -0.5}, "recovery_margin_N"),
+        ({"recovery_settle_s": -1.0}, "recovery_settle_s"),
     ):
         with pytest.raises(ConfigError, match=field):
             online_settings(values)
@@ -1043,6 +1154,12 @@ def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -
         Corrector(
             program,
             OnlineSettings(descent_speed_deg_s=program.settings.limits.max_speed_deg_s + 1.0),
+            knee=knee,
+        )
+    with pytest.raises(ConfigError, match="recovery_margin_N"):
+        Corrector(
+            program,
+            OnlineSettings(recovery_margin_N=program.settings.limits.knee_shear_N),
             knee=knee,
         )
     with pytest.raises(ConfigError, match="online_margin_N"):

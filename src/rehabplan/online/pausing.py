@@ -164,6 +164,9 @@ class Pausing(SafeStopping):
         )
         if not correction.ok:
             return self._fail_safe(t, f"{pause.reason}; the pause's force: {correction.reason}")
+        held = correction.states[0]
+        if held is not None:
+            self._warm = (held.warm_start, *self._warm[1:])
         force = correction.force_N
         at_rest = t >= pause.path.end_s
         if (

@@ -46,7 +46,7 @@ class OnlineSettings(Record):
     program on its clock that a nearby phase brings within the bound re-plans too."""
     rejoin_step_s: Finite = Field(0.01, gt=0.0, le=1.0)
     """Grid step of that phase search (s)."""
-    recovery_margin_N: Finite = Field(2.0, ge=0.0, le=20.0)
+    recovery_margin_N: Finite = Field(2.0, ge=0.0, le=50.0)
     """Extra room below the shear target while the leg recovers from a perturbation (N): from
     a re-plan until ``recovery_settle_s`` after the corrector is back on the program, the
     corrected force aims at ``knee_shear_N − shear_margin_N − recovery_margin_N``.  The leg

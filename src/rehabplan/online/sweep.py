@@ -12,12 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rehabplan.online.corrector import Corrector
 from rehabplan.online.knee_model import KneeShearModel
 from rehabplan.online.knee_table import KneeTable
 from rehabplan.online.patient_sim import SimulationLog, simulate
 from rehabplan.online.records import STOPPING, State
 from rehabplan.online.scenarios import SCENARIOS, Kind, make_scenario
-from rehabplan.online.settings import SimulationSettings
+from rehabplan.online.settings import OnlineSettings, SimulationSettings
 from rehabplan.program import DesignedProgram
 
 PERTURBATIONS = tuple(n for n in SCENARIOS if make_scenario(n, 1.0).kind is Kind.PERTURBATION)
@@ -65,6 +66,8 @@ class RunVerdict:
     reference_peak_N : float
         Largest simulated shear of the unperturbed run with the same noise (the seed's
         ``nominal``) on the same steps (N); NaN without one.
+    paused : int
+        How many times the corrector paused (:mod:`rehabplan.online.pausing`).
     """
 
     scenario: str
@@ -75,6 +78,7 @@ class RunVerdict:
     settled_peak_t_s: float
     stopped: str | None
     reference_peak_N: float = float("nan")
+    paused: int = 0
 
     def meets(self, limit_N: float, tolerance_N: float = ACTUAL_TOLERANCE_N) -> bool:
         """Back to tracking, the commanded shear within ``limit_N`` and the settled simulated
@@ -125,6 +129,7 @@ def verdict(log: SimulationLog, seed: int, reference: SimulationLog | None = Non
         settled_peak_t_s=float(log.time_s[peak] - log.scenario.end_s),
         stopped=stops[0].reason if stops else (log.aborted or None),
         reference_peak_N=reference_peak,
+        paused=sum(e.state is State.PAUSED for e in log.events),
     )
 
 
@@ -136,6 +141,7 @@ def perturbation_sweep(
     knee: KneeShearModel | None = None,
     sim: SimulationSettings | None = None,
     reference: bool = True,
+    online: OnlineSettings | None = None,
 ) -> dict[str, list[tuple[int, SimulationLog]]]:
     """Every scenario of ``names`` for every seed on ``program``'s simulated patient.
 
@@ -158,6 +164,8 @@ def perturbation_sweep(
     reference : bool
         Also run ``nominal`` in each seed's lockstep (the same noise: common random numbers),
         the reference of :meth:`RunVerdict.meets_over_reference`.
+    online : OnlineSettings, optional
+        The correctors' settings (the defaults otherwise).
 
     Returns
     -------
@@ -177,6 +185,7 @@ def perturbation_sweep(
         scenarios = [make_scenario(name, period, seed=seed) for name in run]
         start = min(s.onset_s for s in scenarios) - LEAD_S
         duration = max(s.end_s for s in scenarios) - start + SETTLE_S
+        correctors = [Corrector(program, online, knee=knee, start_s=start) for _ in scenarios]
         for log in simulate(
             program,
             scenarios,
@@ -184,7 +193,7 @@ def perturbation_sweep(
             start_s=start,
             seed=seed,
             sim=sim,
-            knee=knee,
+            correctors=correctors,
             actual_shear=True,
         ):
             logs[log.scenario.name].append((seed, log))
