@@ -3,7 +3,8 @@
 :class:`Corrector` turns each sensor sample (:class:`Measurement`) into a :class:`Command`
 (foot target, its velocity and the force to add), re-planning a C² path back to the program
 after a deviation, correcting the force so that the model-predicted knee shear stays within
-its limit, and stopping safely on any fault: a controlled stop, a hold that carries the relaxed
+its limit, pausing near the leg where no force or path back keeps it there (then rejoining the
+program), and stopping safely on any fault: a controlled stop, a hold that carries the relaxed
 leg (:func:`relaxed_hold_force`) and a certified slow descent.  :func:`simulate` runs it in closed loop on the
 forward dynamics of the same leg model under a :func:`make_scenario` scenario.
 """

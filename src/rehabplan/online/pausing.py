@@ -8,16 +8,17 @@ force corrected at its rest point at zero velocity, the patient's muscles holdin
 there, is certified within the knee-shear limit.  The rest point is the minimum-jerk stopping
 point of the leg's estimated angles (a leg pushed away is not pulled back) if that is
 certified, else the commanded path's own: a leg flung up out of the program, where no force
-keeps the knee shear of the held leg within the limit (31 N at best after a sudden flexion on
-the demo program), is brought back toward the program (4 N there).  While paused, each step
-certifies the commanded state (the pause's path, then rest) with the force corrected from the
-last command's, the measured state is left to the patient's motion; the robot's impedance stays
-the exercise's compliant one and the added force changes continuously.  Once the leg is at rest
-at the pause's posture (within ``same_state_deg``, slower than ``pause_settle_rad_s``) and its measured
-state is certified within the limit under a nearby force, the program, which has waited for
-the pause, rejoins along a blend from rest at the phase nearest to the leg.  A pause that
-lasts ``pause_max_s`` without that, whose force cannot be certified, or whose leg strays
-beyond ``safe_deviation_deg`` from the pause's posture ends in the safe stop.
+keeps the knee shear of the held leg within the limit (31 N with the best force found after a
+sudden flexion on the demo program), is brought back toward the program (9.9 N there).  While
+paused, each step certifies the commanded state (the pause's path, then rest) with the force
+corrected from the last command's, the measured state is left to the patient's motion; the
+robot's impedance stays the exercise's compliant one and the added force moves from the last
+command's only as far as the certificate needs.  Once the leg is at rest at the pause's posture
+(within ``same_state_deg``, slower than ``pause_settle_rad_s``) and its measured state is
+certified within the limit under a nearby force, the program, which has waited for the pause,
+rejoins along a blend from rest at the phase nearest to the leg.  A pause that lasts
+``pause_max_s`` without that, whose force cannot be certified, or whose leg strays beyond
+``safe_deviation_deg`` from the pause's posture ends in the safe stop.
 """
 
 from __future__ import annotations
