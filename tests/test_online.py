@@ -1237,11 +1237,11 @@ def test_faults_over_seeds_end_held_within_the_limit(program, knee, seed: int) -
 
 XFAIL_SWEEP = (
     "issue 18 item 4 is met in part on the demo program (benchmarks/results/online_sweep.md, "
-    "seeds 0-9): with the ride-out on every perturbation returns to tracking (30/30); with the "
-    "default (no ride-out) one sudden flexion stops at a predicted 25.4 N, the patient's own muscle noise "
-    "takes the settled shear to 27.5-27.8 N on seed 8 (27.4 N unperturbed), and two pushes spring "
-    "back to 27.6-28.5 N just after the 0.4 s window. The quick design meets it on seeds 0-9. "
-    "About 5 min of CPU per program, so not run in CI"
+    "seeds 0-9): every perturbation returns to tracking (30/30, two flexions after a pause) and "
+    "meets the criterion over the unperturbed run with the same noise, but the patient's own "
+    "muscle noise takes the settled shear to 28.4-28.6 N on seed 8 (28.1 N unperturbed) and "
+    "seed 7's flexion reaches 27.4 N after its pause (26.0 N unperturbed). The quick design "
+    "meets it on seeds 0-9. About 5 min of CPU per program, so not run in CI"
 )
 
 
