@@ -186,8 +186,8 @@ def design_force(
         better &= trial_dist.feasible  # never trade the torque balance for shear
         keep = active[better]
         force[keep] = trial[better]
-        dist = _put_solution(dist, keep, _take_solution(trial_dist, better))
-        knee = _put_knee(knee, keep, _take_knee(trial_knee, better))
+        _put_solution(dist, keep, trial_dist, better)
+        _put_knee(knee, keep, trial_knee, better)
         method[keep] = np.where(use_newton[better], Method.EXACT, Method.EQ7)
         iterations[active] += 1
         steps_left[active] -= 1
@@ -243,28 +243,25 @@ def shear_jacobian(
     indicator = (index[:, None] == np.arange(int(index.max()) + 1)[None, :]).astype(float)
     span = f_max - f_min
     a = solution.excitation
-    b = np.einsum("nik,kg->nig", arms * span[:, None, :], indicator)
+    b = (arms * span[:, None, :]) @ indicator  # (n, 7, G)
     curvature = (6.0 * span**2 * (f_min + span * a[:, index]) / pcsa**3) @ indicator
     free = (a > 0.0) & (a < 1.0) & (curvature > 0.0)
     weight = np.where(free, 1.0 / np.where(free, curvature, 1.0), 0.0)
-    reduced = np.einsum("nig,ng,njg->nij", b, weight, b)
+    reduced = (b * weight[:, None, :]) @ b.transpose(0, 2, 1)
     trace = np.trace(reduced, axis1=1, axis2=2)
     reduced += (SENSITIVITY_REGULARISATION * np.maximum(trace, 1e-300))[:, None, None] * np.eye(
         n_dof
     )
-    d_tau = -np.einsum("nij,i->nji", analysis.foot_jacobian, analysis.mirror)  # (n, 7, 3)
+    d_tau = -analysis.foot_jacobian.transpose(0, 2, 1) * analysis.mirror  # (n, 7, 3)
     d_lam = np.linalg.solve(reduced, d_tau)
-    d_a = weight[:, :, None] * np.einsum("nig,nij->ngj", b, d_lam)  # (n, G, 3)
+    d_a = weight[:, :, None] * (b.transpose(0, 2, 1) @ d_lam)  # (n, G, 3)
     d_forces = span[:, :m, None] * d_a[:, index[:m], :]  # (n, m, 3)
-    d_reaction = -np.diag(analysis.mirror)[None] - np.einsum(
-        "nmi,nmj->nij", analysis.knee_pull, d_forces
-    )
-    d_tibia = np.einsum("nji,njk->nik", analysis.tibia_rotation, d_reaction)
+    d_reaction = -np.diag(analysis.mirror)[None] - analysis.knee_pull.transpose(0, 2, 1) @ d_forces
+    rotation_t = analysis.tibia_rotation.transpose(0, 2, 1)
+    d_tibia = rotation_t @ d_reaction
     axis = analysis.compression_axis
-    d_shear = d_tibia - axis[None, :, None] * np.einsum("i,nik->nk", axis, d_tibia)[:, None, :]
-    return analysis.mirror[None, :, None] * np.einsum(
-        "nij,njk->nik", analysis.tibia_rotation, d_shear
-    )
+    d_shear = d_tibia - axis[None, :, None] * (axis @ d_tibia)[:, None, :]
+    return analysis.mirror[None, :, None] * (analysis.tibia_rotation @ d_shear)
 
 
 def _newton_step(
@@ -303,22 +300,17 @@ def _take_knee(knee: KneeLoad, rows: slice | np.ndarray) -> KneeLoad:
     )
 
 
-def _put_knee(knee: KneeLoad, rows: np.ndarray, part: KneeLoad) -> KneeLoad:
-    arrays = [
-        a.copy() for a in (knee.force_N, knee.compression_N, knee.shear_N, knee.shear_magnitude_N)
-    ]
-    for whole, piece in zip(
-        arrays, (part.force_N, part.compression_N, part.shear_N, part.shear_magnitude_N)
-    ):
-        whole[rows] = piece
-    force, compression, shear, magnitude = arrays
-    return KneeLoad(force, compression, shear, magnitude, knee.axis)
+def _put_knee(knee: KneeLoad, rows: np.ndarray, part: KneeLoad, chosen: np.ndarray) -> None:
+    """Write ``part``'s rows ``chosen`` into ``knee``'s rows ``rows``, in place (the arrays are
+    the design's own)."""
+    for name in ("force_N", "compression_N", "shear_N", "shear_magnitude_N"):
+        getattr(knee, name)[rows] = getattr(part, name)[chosen]
 
 
 def _put_solution(
-    solution: MuscleSolution, rows: np.ndarray, part: MuscleSolution
-) -> MuscleSolution:
-    arrays = [getattr(solution, f.name).copy() for f in fields(MuscleSolution)]
-    for whole, f in zip(arrays, fields(MuscleSolution), strict=True):
-        whole[rows] = getattr(part, f.name)
-    return MuscleSolution(*arrays)
+    solution: MuscleSolution, rows: np.ndarray, part: MuscleSolution, chosen: np.ndarray
+) -> None:
+    """Write ``part``'s rows ``chosen`` into ``solution``'s rows ``rows``, in place (the arrays
+    are the design's own)."""
+    for f in fields(MuscleSolution):
+        getattr(solution, f.name)[rows] = getattr(part, f.name)[chosen]
