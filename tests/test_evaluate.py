@@ -110,6 +110,53 @@ def test_torque_rate_is_that_of_the_sampled_torques_in_the_limit(standard_model)
         assert got[i] == pytest.approx(want, rel=2e-3)
 
 
+def test_knee_spline_crossings_are_where_the_knee_angle_meets_a_knot(standard_model) -> None:
+    # every time returned puts the knee's spline angle on a knot; a dense grid's sign changes
+    # of (angle - knot) not among them come in pairs (a touch between two bracketing nodes)
+    from rehabplan.evaluation.context import Context
+    from rehabplan.evaluation.plans import _cycle_of
+    from rehabplan.evaluation.torque_rate import KNEE_DOF, knee_spline_crossings
+
+    settings = Settings()
+    space, x = _random_plans(standard_model, settings, 6, seed=5)
+    context = Context.build(standard_model, settings)
+    cycle = _cycle_of(space.plans(x), context)
+    times = knee_spline_crossings(cycle, context)
+    knee = standard_model.scaled.geometry.knee
+    knots = np.union1d(knee.x.x[1:-1], knee.y.x[1:-1])
+    j = int(np.flatnonzero(context.joint_index == KNEE_DOF)[0])
+    dense = cycle.period[:, None] * np.linspace(0.0, 1.0, 20001)
+    angle = -cycle.sample(dense, 0)[0][..., j]
+    for i in range(cycle.period.shape[0]):
+        real = times[i][times[i] < cycle.period[i]]
+        at = -cycle.sample(np.broadcast_to(real, (cycle.period.shape[0], real.size)), 0)[0]
+        assert np.all(np.abs(at[i, :, j, None] - knots).min(axis=1) < 1e-9)
+        above = angle[i, :, None] > knots
+        changes = int((above[1:] != above[:-1]).sum())
+        assert real.size <= changes and (changes - real.size) % 2 == 0
+    assert np.any(times < cycle.period[:, None])
+
+
+def test_torque_rate_converges_exponentially_between_the_spline_crossings(standard_model) -> None:
+    # with the knee's spline crossings as breaks the torque rate is analytic on every piece:
+    # the adaptive rule agrees with a 48-node rule within its tolerance
+    from rehabplan.evaluation import torque_rate
+    from rehabplan.evaluation.context import Context
+    from rehabplan.evaluation.plans import _cycle_of
+    from rehabplan.robot.force_direction import force_direction
+
+    settings = Settings()
+    space, x = _random_plans(standard_model, settings, 6, seed=7)
+    plans = space.plans(x)
+    context = Context.build(standard_model, settings)
+    cycle = _cycle_of(plans, context)
+    force = np.stack([p.force_N * force_direction(p.force_rz, p.force_ry) for p in plans])
+    got = torque_rate.torque_rate_indices(cycle, force, context)
+    breaks = torque_rate.knee_spline_crossings(cycle, context)
+    fine = torque_rate._torque_rate_rule(cycle, force, context, 48, breaks)
+    np.testing.assert_allclose(got, fine, rtol=torque_rate.TORQUE_RATE_RTOL)
+
+
 def test_search_grid_e_agrees_with_the_dense_grid_on_feasible_plans(standard_model) -> None:
     # the search's 60 samples and the program's 200 give the same E (within 1 %) for every
     # random plan feasible on both grids; E_theta and E_tau do not depend on the grid at all

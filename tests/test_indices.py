@@ -143,6 +143,21 @@ def test_smooth_pieces_rule_is_batched_and_handles_coinciding_knots() -> None:
         smooth_pieces_rule(cycle, 0)
 
 
+def test_smooth_pieces_rule_with_breaks_integrates_piecewise_polynomials_exactly() -> None:
+    # one joint, knot 1.2 in a 4 s cycle, a break at 2.5 and a padding break at T
+    cycle = quintic_cycle(start=[0.0], alpha=[0.5], t1=[1.2], d1=[0.0], d2=[0.0], period=4.0)
+    rule = smooth_pieces_rule(cycle, 4, breaks=[2.5, 4.0])
+    assert rule.nodes.shape == (16,)
+    assert rule.weights.sum() == pytest.approx(4.0, rel=1e-14)
+    assert np.all(rule.weights[-4:] == 0.0)  # the zero-length padding piece
+    # |t - 1.2|^3 + (t - 2.5)_+^5 is a polynomial of degree <= 5 on every piece
+    f = np.abs(rule.nodes - 1.2) ** 3 + np.maximum(rule.nodes - 2.5, 0.0) ** 5
+    want = (1.2**4 + 2.8**4) / 4 + 1.5**6 / 6
+    assert rule.weights @ f == pytest.approx(want, rel=1e-13)
+    with pytest.raises(ConfigError, match="breaks"):
+        smooth_pieces_rule(cycle, 4, breaks=[5.0])
+
+
 def test_torque_rate_index_is_half_the_weighted_sum_of_squares() -> None:
     weights = np.array([[0.5, 1.5], [1.0, 1.0]])
     rate = np.array([[[1.0, 2.0], [0.0, 3.0]], [[2.0, 0.0], [1.0, 1.0]]])

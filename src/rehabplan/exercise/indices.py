@@ -162,14 +162,18 @@ class QuadratureRule:
     clearance: FloatArray
 
 
-def smooth_pieces_rule(cycle: QuinticCycle, nodes_per_piece: int) -> QuadratureRule:
+def smooth_pieces_rule(
+    cycle: QuinticCycle, nodes_per_piece: int, breaks: ArrayLike | None = None
+) -> QuadratureRule:
     """Composite Gauss-Legendre rule over the smooth pieces of one cycle.
 
     The path of every joint is a polynomial between its knots ``0``, ``t1_i`` and ``T``, so
-    anything computed from the motion (e.g. inverse-dynamics torques and their rate) is
-    analytic between the sorted knots of all joints. Gauss-Legendre on each such piece then
-    converges exponentially in ``nodes_per_piece``, whereas the uniform trapezoid rule
-    converges only like 1/N for integrands that jump at the knots.
+    anything computed from the motion alone through analytic functions is analytic between
+    the sorted knots of all joints.  Gauss-Legendre on each such piece then converges
+    exponentially in ``nodes_per_piece``, whereas the uniform trapezoid rule converges only
+    like 1/N for integrands that jump at the knots.  An integrand with further kinks (the
+    inverse-dynamics torque rate jumps where the knee angle crosses a knot of the knee's
+    translation splines) needs those times as ``breaks`` too.
 
     Parameters
     ----------
@@ -178,11 +182,14 @@ def smooth_pieces_rule(cycle: QuinticCycle, nodes_per_piece: int) -> QuadratureR
         coincide).
     nodes_per_piece : int
         Gauss-Legendre nodes on each piece, >= 1.
+    breaks : array_like, shape (*batch, K), optional
+        Further break points of each cycle, s, in ``[0, T]`` (a break at ``T`` adds a piece
+        of zero length and weight: the padding of cycles with fewer breaks).
 
     Returns
     -------
     QuadratureRule
-        Nodes, weights and clearances of shape (*batch, (m + 1) * nodes_per_piece).
+        Nodes, weights and clearances of shape (*batch, (m + 1 + K) * nodes_per_piece).
     """
     if isinstance(nodes_per_piece, bool) or not isinstance(nodes_per_piece, int):
         raise ConfigError(f"nodes_per_piece must be an integer, got {nodes_per_piece!r}")
@@ -190,7 +197,16 @@ def smooth_pieces_rule(cycle: QuinticCycle, nodes_per_piece: int) -> QuadratureR
         raise ConfigError(f"nodes_per_piece must be >= 1, got {nodes_per_piece}")
     x, w = np.polynomial.legendre.leggauss(nodes_per_piece)
     period = cycle.period[..., None]
-    knots = np.sort(np.concatenate([np.zeros_like(period), cycle.t1, period], axis=-1), axis=-1)
+    extra = (
+        np.zeros(cycle.batch_shape + (0,))
+        if breaks is None
+        else np.broadcast_to(_finite(breaks, "breaks"), cycle.batch_shape + np.shape(breaks)[-1:])
+    )
+    if np.any(extra < 0.0) or np.any(extra > period):
+        raise ConfigError("breaks must lie in [0, T] of their cycle")
+    knots = np.sort(
+        np.concatenate([np.zeros_like(period), cycle.t1, period, extra], axis=-1), axis=-1
+    )
     left, length = knots[..., :-1, None], np.diff(knots, axis=-1)[..., None]
     nodes = left + 0.5 * length * (x + 1.0)
     weights = 0.5 * length * w
