@@ -13,7 +13,10 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
+import argparse  # noqa: E402
+import json  # noqa: E402
 import platform  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -60,7 +63,8 @@ def best_of(fn, repeats: int = 3) -> float:
     return min(times)
 
 
-def main() -> str:
+def timings() -> dict[str, float]:
+    """CPU seconds (best of 3) of the four cases, and the batch's plan counts."""
     model = rp.build_model(rp.Patient(1.75, 70.0))
     settings = Settings()
     space = plan_space(model, settings)
@@ -71,21 +75,62 @@ def main() -> str:
     one = best_of(lambda: evaluate_plans(plans[:1], model, settings, context=context))
     batch = best_of(lambda: evaluate_plans(plans, model, settings, context=context))
     results = evaluate_plans(plans, model, settings, context=context)
-    passed = sum(isinstance(r, Evaluation) for r in results)
-    feasible = sum(r.feasible for r in results)
-    # the search's own grid (exercise.search_samples_per_cycle, chosen by its error estimate)
-    search_samples = choose_search_grid(model, settings).samples
-    coarse = settings.model_copy(
-        update={
-            "exercise": settings.exercise.model_copy(update={"samples_per_cycle": search_samples})
-        }
-    )
+    coarse = _search_grid_settings(model, settings)
     coarse_context = Context.build(model, coarse)
     coarse_batch = best_of(lambda: evaluate_plans(plans, model, coarse, context=coarse_context))
     search_context = Context.build(
         model, coarse, least_squares=False
     )  # what the design search runs
     search_batch = best_of(lambda: evaluate_plans(plans, model, coarse, context=search_context))
+    return {
+        "one": one,
+        "batch": batch,
+        "coarse_batch": coarse_batch,
+        "search_batch": search_batch,
+        "passed": sum(isinstance(r, Evaluation) for r in results),
+        "feasible": sum(r.feasible for r in results),
+        "samples": coarse.exercise.samples_per_cycle,
+    }
+
+
+def _search_grid_settings(model, settings: Settings) -> Settings:
+    """``settings`` on the search's own grid (exercise.search_samples_per_cycle, chosen by its
+    error estimate)."""
+    search_samples = choose_search_grid(model, settings).samples
+    return settings.model_copy(
+        update={
+            "exercise": settings.exercise.model_copy(update={"samples_per_cycle": search_samples})
+        }
+    )
+
+
+def before_timings(src: Path) -> dict[str, float]:
+    """:func:`timings` of the package in ``src``, in a subprocess."""
+    env = dict(os.environ, PYTHONPATH=str(src))
+    out = subprocess.run(
+        [sys.executable, __file__, "--json"], env=env, check=True, capture_output=True, text=True
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _row(name: str, key: str, plans: int, now: dict, before: dict | None) -> str:
+    cells = f"| {name} | {now[key]:.2f} s | {plans / now[key]:.1f} |"
+    if before is not None:
+        cells += (
+            f" {before[key]:.2f} s | {plans / before[key]:.1f} | {before[key] / now[key]:.2f}x |"
+        )
+    return cells
+
+
+def main(before_src: Path | None = None) -> str:
+    before = None if before_src is None else before_timings(before_src)
+    now = timings()
+    model = rp.build_model(rp.Patient(1.75, 70.0))
+    settings = Settings()
+    space = plan_space(model, settings)
+    plans = space.plans(feasible_like_plans(space, 100, np.random.default_rng(2026)))
+    coarse = _search_grid_settings(model, settings)
+    search_context = Context.build(model, coarse, least_squares=False)
     # baseline in the same run: the pre-kernel vectorised NumPy first pass in the same pipeline
     kernel_solver = muscle_solve.distribute_forces
     muscle_solve.distribute_forces = reference_solver.distribute_forces
@@ -95,24 +140,51 @@ def main() -> str:
         )
     finally:
         muscle_solve.distribute_forces = kernel_solver
+    passed, feasible = now["passed"], now["feasible"]
+    header = "| case | CPU time | plans/s (CPU) |"
+    rule = "|---|---:|---:|"
+    if before is not None:
+        header += " before: CPU time | before: plans/s | speed-up |"
+        rule += "---:|---:|---:|"
     lines = [
         "# evaluate() benchmark",
         "",
         f"Standard adult, {settings.exercise.samples_per_cycle} samples per cycle, single thread, best of 3. "
         f"Batch of 100 plans: {passed} passed the path limits (physics evaluated), {feasible} fully feasible.",
         "",
-        "| case | CPU time | plans/s (CPU) |",
-        "|---|---:|---:|",
-        f"| one plan | {one * 1e3:.1f} ms | {1 / one:.1f} |",
-        f"| batch of 100 | {batch:.2f} s | {100 / batch:.1f} |",
-        f"| batch, plans with physics only | | {passed / batch:.1f} |",
-        f"| batch of 100 on the search grid ({coarse.exercise.samples_per_cycle} samples) | {coarse_batch:.2f} s | {100 / coarse_batch:.1f} |",
-        f"| same, as the search runs it (infeasible frames stop at their proof) | {search_batch:.2f} s | {100 / search_batch:.1f} |",
+        header,
+        rule,
+        _row("one plan", "one", 1, now, before),
+        _row("batch of 100", "batch", 100, now, before),
+        f"| batch, plans with physics only | | {passed / now['batch']:.1f} |"
+        + ("" if before is None else f" | {before['passed'] / before['batch']:.1f} | |"),
+        _row(
+            f"batch of 100 on the search grid ({now['samples']} samples)",
+            "coarse_batch",
+            100,
+            now,
+            before,
+        ),
+        _row(
+            "same, as the search runs it (infeasible frames stop at their proof)",
+            "search_batch",
+            100,
+            now,
+            before,
+        ),
         f"| baseline: the search's case with the pre-kernel NumPy first pass (`tests/reference_solver.py`) | {baseline_batch:.2f} s | {100 / baseline_batch:.1f} |",
         "",
         "Static optimisation on the compiled kernel (`rehabplan.muscles`), warm disk cache. The machine "
         "is shared by several jobs (2 cores): times are CPU seconds of the process (`time.process_time`), "
         "still somewhat pessimistic; the baseline row is measured in the same run.",
+    ]
+    if before is not None:
+        lines += [
+            "",
+            f"The *before* columns are the same cases in the same run on {BEFORE_LABEL or 'the previous sources'} "
+            "(a subprocess; `--before SRC`).",
+        ]
+    lines += [
         "",
         f"Target: ≥ 200 plans/s on the search grid, ≥ 60 at 200 samples (a generation of the paper's GA in < 0.5 s). Machine: {platform.machine()}, "
         f"{os.cpu_count()} CPUs, Python {platform.python_version()}, NumPy {np.__version__}, rehabplan {rp.__version__}.",
@@ -123,5 +195,17 @@ def main() -> str:
     return text
 
 
+BEFORE_LABEL = ""
+"""How the results name the ``--before`` sources (``--before-label``)."""
+
 if __name__ == "__main__":
-    print(main())
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--before", type=Path, help="src folder of the package to compare with")
+    parser.add_argument("--before-label", default="", help="how the results name it")
+    parser.add_argument("--json", action="store_true", help="print the timings as JSON only")
+    args = parser.parse_args()
+    if args.json:
+        print(json.dumps(timings()))
+    else:
+        BEFORE_LABEL = args.before_label
+        print(main(args.before))
