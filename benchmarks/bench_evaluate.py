@@ -114,10 +114,15 @@ def before_timings(src: Path) -> dict[str, float]:
 
 
 def _row(name: str, key: str, plans: int, now: dict, before: dict | None) -> str:
-    cells = f"| {name} | {now[key]:.2f} s | {plans / now[key]:.1f} |"
+    """A table row: CPU time (ms below a second) and plans/s, now and before."""
+
+    def time(value: float) -> str:
+        return f"{value * 1e3:.1f} ms" if value < 1.0 else f"{value:.2f} s"
+
+    cells = f"| {name} | {time(now[key])} | {plans / now[key]:.1f} |"
     if before is not None:
         cells += (
-            f" {before[key]:.2f} s | {plans / before[key]:.1f} | {before[key] / now[key]:.2f}x |"
+            f" {time(before[key])} | {plans / before[key]:.1f} | {before[key] / now[key]:.2f}x |"
         )
     return cells
 
