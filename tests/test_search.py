@@ -558,6 +558,21 @@ def test_rich_progress_shows_generation_best_and_feasible_share() -> None:
         RichProgress()(record(1, 1.0, 1.0))
 
 
+def test_rich_progress_counts_evaluations_against_the_budget() -> None:
+    buffer = io.StringIO()
+    budget = 50
+    with RichProgress(
+        budget, count="evaluations", console=Console(file=buffer, width=150)
+    ) as progress:
+        result = search(
+            Box(), CMAES(), seed=0, termination=MaxEvaluations(budget), callback=progress
+        )
+    assert result.evaluations >= budget  # the last generation may overshoot the budget
+    assert f"{budget}/{budget}" in buffer.getvalue()
+    with pytest.raises(ValueError, match="count"):
+        RichProgress(10, count="restarts")  # type: ignore[arg-type]
+
+
 def test_cmaes_starts_from_the_best_of_its_initial_sample() -> None:
     # Box: only x0 <= 0.5 is feasible; the first generation is the uniform sample, the
     # second is drawn around its best feasible plan, and every restart samples again

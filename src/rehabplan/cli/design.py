@@ -32,9 +32,11 @@ def cmd_design(args: argparse.Namespace) -> int:
     check_replaceable(args.out)  # before the search, which takes minutes
     patient = patient_from_args(args)
     settings = settings_from_args(args)
-    cap = settings.ga.max_generations if args.optimizer == "ga" else settings.cmaes.max_generations
+    ga = args.optimizer == "ga"
     with RichProgress(
-        total_generations=cap, description=f"designing ({args.optimizer})"
+        settings.ga.max_generations if ga else settings.cmaes.max_evaluations,
+        count="generations" if ga else "evaluations",
+        description=f"designing ({args.optimizer})",
     ) as progress:
         program = design(
             patient, settings, optimizer=args.optimizer, seed=args.seed, callback=progress

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from types import TracebackType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 from rehabplan.search.result import GenerationRecord
 
@@ -12,19 +12,29 @@ if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
 
 
+Count = Literal["generations", "evaluations"]
+"""What a progress bar counts: generations (the GA, against its generation cap) or evaluated
+plans (CMA-ES, against its evaluation budget)."""
+
+
 class RichProgress:
-    """Shows generation, best E, share feasible and elapsed time while a search runs.
+    """Shows the generations or evaluations done, best E, share feasible and elapsed time
+    while a search runs.
 
     Use as a context manager around :func:`~rehabplan.search.driver.search`::
 
-        with RichProgress(total_generations=200) as progress:
+        with RichProgress(200) as progress:
             result = search(problem, GeneticAlgorithm(), seed=1,
                             termination=paper_termination(200), callback=progress)
 
     Parameters
     ----------
-    total_generations : int or None
-        Length of the bar (e.g. the generation cap); ``None`` shows no total.
+    total : int or None
+        Length of the bar: the generation cap (``count="generations"``) or the evaluation
+        budget (``count="evaluations"``); ``None`` shows no total.
+    count : {"generations", "evaluations"}
+        What the bar counts: completed generations, or plans evaluated so far (the record's
+        ``evaluations``; the bar stops at ``total`` when the last generation overshoots it).
     description : str
         Label in front of the bar.
     console : rich.console.Console or None
@@ -33,12 +43,16 @@ class RichProgress:
 
     def __init__(
         self,
-        total_generations: int | None = None,
+        total: int | None = None,
         *,
+        count: Count = "generations",
         description: str = "search",
         console: Console | None = None,
     ) -> None:
-        self._total = total_generations
+        if count not in ("generations", "evaluations"):
+            raise ValueError(f"count must be 'generations' or 'evaluations', got {count!r}")
+        self._total = total
+        self._count = count
         self._description = description
         self._console = console
         self._progress: Progress | None = None
@@ -80,9 +94,12 @@ class RichProgress:
         best = f"{record.best_fitness:.6g}"
         if not record.feasible:
             best += f" (violation {record.best_violation:.3g})"
+        done = record.generation if self._count == "generations" else record.evaluations
+        if self._total is not None:
+            done = min(done, self._total)
         self._progress.update(
             self._task,
-            completed=record.generation,
+            completed=done,
             best=best,
             feasible=f"{record.share_feasible:.0%}",
             elapsed=f"{record.elapsed_s:.1f} s",
