@@ -226,6 +226,7 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     kept = polish["E_polished"] if polish["kept"] else polish["E_unpolished"]
     assert runs[0].designed.indices.E == pytest.approx(kept, rel=1e-9)
     assert polish["kept"] or search["rate_certificate"]["passed"]
+    assert polish["kept"] == (polish["kept_stage"] is not None)
     assert polish["method"] == "compass+cobyqa+compass" and polish["evaluations"] > 0
     assert search["convergence"]["converged"] is False  # one run: no restart to confirm it
     assert all(f["feasible_dense"] for f in search["finalists"])
@@ -240,3 +241,49 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
         "safety": SAFETY,
         "tried": [],
     }
+
+
+def test_a_refused_polish_stage_falls_back_to_the_stage_before_it(monkeypatch) -> None:
+    import rehabplan.designer as designer
+    from rehabplan.evaluation.plans import evaluate_plans
+    from rehabplan.exercise.plan import plan_space
+    from rehabplan.model.leg import build_model
+
+    settings = settings_from_dict(QUICK)
+    model = build_model(rp.Patient(1.75, 70.0))
+    space = plan_space(model, settings)
+    x = space.lower + (space.upper - space.lower) * np.random.default_rng(0).random(
+        (160, space.size)
+    )
+    feasible = [e for e in evaluate_plans(space.plans(x), model, settings) if e.feasible]
+    assert len(feasible) >= 4  # a precondition: a quarter of QUICK's plans are feasible
+    start, *better = sorted(feasible, key=lambda e: e.indices.E)[-4:]
+    stages = [
+        (name, space.vector(e.plan), e.indices.E)
+        for name, e in zip(designer.STAGES, better, strict=True)
+    ][::-1]  # best first, as the polish returns them
+    refused = [stages[0][1]]  # the last stage's plan fails its rate certificate
+
+    class Verdict:  # the rate certificate's verdict alone (the coarse QUICK grid fails it)
+        def __init__(self, passed: bool) -> None:
+            self.passed = passed
+
+    def certify(evaluation, *args):
+        x = space.vector(evaluation.plan)
+        return Verdict(not any(np.allclose(x, r, rtol=0, atol=1e-12) for r in refused))
+
+    monkeypatch.setattr(designer, "certify_design", certify)
+    passed = Verdict(True)
+    kept, certificate, record = designer._first_passing(
+        stages, (start, passed), space, model, settings
+    )
+    assert record["kept"] and record["kept_stage"] == stages[1][0]
+    assert certificate.passed and kept.feasible
+    assert np.allclose(space.vector(kept.plan), stages[1][1], rtol=0, atol=1e-12)
+    assert [r["stage"] for r in record["refused"]] == [stages[0][0]]
+    # every stage refused: the unpolished plan when its certificate passed
+    refused += [s[1] for s in stages]
+    kept, certificate, record = designer._first_passing(
+        stages, (start, passed), space, model, settings
+    )
+    assert kept is start and not record["kept"] and len(record["refused"]) == 3

@@ -15,8 +15,10 @@ design fails between two samples.  Every plan feasible there whose E would put i
 (:class:`DesignProblem`); the best densely feasible finalist becomes the program (polished
 first when the optimiser is CMA-ES), provided that it can be exported at every robot rate
 (:func:`~rehabplan.robot.rate_certificate.first_certified`: otherwise the second best, and if that
-fails too, the best with its failure recorded; a polished plan that fails where the unpolished
-one passes is not kept).  ``program.json`` records the convergence evidence
+fails too, the best with its failure recorded).  Of the polish, the last stage whose exact
+re-evaluation is feasible and whose certificate passes is kept (:func:`_first_passing`: a stage
+refused falls back to the stage before it, and the unpolished plan is kept only when no stage
+passes and it does).  ``program.json`` records the convergence evidence
 (:func:`search_evidence`) and that design-time certificate (``rate_certificate``).
 """
 
@@ -38,7 +40,12 @@ from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, PlanSpace, plan_space
 from rehabplan.model.leg import LegModel, build_model
 from rehabplan.program import Program
-from rehabplan.robot.rate_certificate import certificate_record, first_certified
+from rehabplan.robot.certificate import Certificate
+from rehabplan.robot.rate_certificate import (
+    certificate_record,
+    certify_design,
+    first_certified,
+)
 from rehabplan.search import (
     CMAES,
     Algorithm,
@@ -360,12 +367,21 @@ def _plan_of(evaluation: Evaluation) -> Plan:
     return evaluation.plan
 
 
+Stage = tuple[str, np.ndarray, float]
+"""One stage of the polish: its name, the plan it ended at (in the search box) and that plan's
+E on the polish's grid (N·s)."""
+
+STAGES = ("compass", "cobyqa", "compass 2")
+"""The polish's stages in order (:func:`_polish_one`)."""
+
+
 def _polish_one(
     margin: MarginDesignProblem, start: Evaluation, settings: Settings
-) -> tuple[np.ndarray, float, list[PolishResult]]:
+) -> tuple[list[Stage], list[PolishResult]]:
     """Polish ``start``: compass search, the ridge (COBYQA) polish of its result on the
     margins, and a compass search of that (the certificate: no coordinate step improves E at
-    its resolution).  Returns the plan (in the search box), its E and the three results."""
+    its resolution).  Returns each stage's plan (in the search box) and E, and the three
+    results (E never falls from one stage to the next)."""
     cm = settings.cmaes
     compass = CompassPolish(cm.polish_step, cm.polish_min_step, cm.polish_max_evaluations)
     first = polish(margin, margin.problem.space.vector(_plan_of(start)), start.indices.E, compass)
@@ -376,7 +392,12 @@ def _polish_one(
         RidgePolish(cm.polish_radius, cm.polish_min_radius, cm.polish_ridge_max_evaluations),
     )
     last = polish(margin, ridge.x, ridge.fitness, compass)
-    return margin.in_box(last.x[None, :])[0], last.fitness, [first, ridge, last]
+    results = [first, ridge, last]
+    stages = [
+        (name, margin.in_box(r.x[None, :])[0], r.fitness)
+        for name, r in zip(STAGES, results, strict=True)
+    ]
+    return stages, results
 
 
 def _polished(
@@ -385,47 +406,91 @@ def _polished(
     model: LegModel,
     settings: Settings,
     robust: Scenarios | None = None,
-) -> tuple[Evaluation, dict[str, object]]:
+) -> tuple[list[Stage], dict[str, object]]:
     """Polish of the ``cmaes.polish_finalists`` best densely feasible plans on the program's own
-    grid (:func:`_polish_one`) and the best result, with its record (E before and after,
-    evaluations, whether both polishes converged, the accepted moves of the kept one, every
-    polished finalist's E); the best candidate itself when no polish improved it."""
+    grid (:func:`_polish_one`): the stages of the best result that improved on the best
+    candidate, best first, and the record (E before and after, evaluations, whether both
+    polishes converged, the accepted moves of the kept one, every polished finalist's E)."""
     cm = settings.cmaes
     context = Context.build(model, settings, least_squares=False)
     dense = DesignProblem(model, settings, space, context, settings, context, robust)
-    best: tuple[np.ndarray, float, list[PolishResult]] | None = None
+    best: tuple[list[Stage], list[PolishResult]] | None = None
     runs, total = [], 0
     for start in candidates[: cm.polish_finalists]:
         outcome = _polish_one(MarginDesignProblem.around(dense, start), start, settings)
-        total += sum(stage.evaluations for stage in outcome[2])
+        total += sum(stage.evaluations for stage in outcome[1])
         runs.append(
-            {"E_start": start.indices.E, "E_stages": [stage.fitness for stage in outcome[2]]}
+            {"E_start": start.indices.E, "E_stages": [stage.fitness for stage in outcome[1]]}
         )
-        if best is None or outcome[1] > best[1]:
+        if best is None or outcome[0][-1][2] > best[0][-1][2]:
             best = outcome
     assert best is not None  # candidates holds at least one plan
-    x, fitness, stages = best
+    stages, results = best
     improvements, done = [], 0
-    for stage in stages:
-        improvements += [(done + n, e) for n, e in stage.improvements]
-        done += stage.evaluations
+    for result in results:
+        improvements += [(done + n, e) for n, e in result.improvements]
+        done += result.evaluations
+    unpolished = candidates[0].indices.E
     record = {
         "method": "compass+cobyqa+compass",
-        "E_unpolished": candidates[0].indices.E,
-        "E_polished": max(fitness, candidates[0].indices.E),
+        "E_unpolished": unpolished,
+        "E_polished": max(stages[-1][2], unpolished),
         "evaluations": total,
-        "converged": all(stage.converged for stage in stages[1:]),
+        "converged": all(result.converged for result in results[1:]),
         "improvements": [{"evaluations": n, "E": e} for n, e in improvements],
         "finalists": runs,
     }
-    if fitness <= candidates[0].indices.E:
-        return candidates[0], record
-    (polished,) = evaluate_plans(space.plans(x[None, :]), model, settings)
-    if not (isinstance(polished, Evaluation) and polished.feasible):  # not expected: guard
-        return candidates[0], record
-    if robust is not None and robust.violation([polished])[0] > 0.0:  # not expected: guard
-        return candidates[0], record
-    return polished, record
+    distinct: list[Stage] = []
+    for stage in stages:  # each stage that moved past the one before (E never falls)
+        if stage[2] > (distinct[-1][2] if distinct else unpolished):
+            distinct.append(stage)
+    return distinct[::-1], record
+
+
+def _first_passing(
+    stages: list[Stage],
+    unpolished: tuple[Evaluation, Certificate],
+    space: PlanSpace,
+    model: LegModel,
+    settings: Settings,
+    robust: Scenarios | None = None,
+) -> tuple[Evaluation, Certificate, dict[str, object]]:
+    """The program among the polish's ``stages`` (best first) and the unpolished plan.
+
+    A stage is kept when its exact re-evaluation (the polish stops a frame's static
+    optimisation at the proof of infeasibility) is feasible, on the robust scenarios too, and
+    its design-time rate certificate passes; the first such stage wins, so a refused last stage
+    falls back to the stage before it, not to the unpolished plan.  With no stage passing, the
+    unpolished plan if its certificate passed, else the best exactly feasible stage with its
+    failed certificate (recorded in ``program.json``; the export refuses it at some rates).
+
+    Returns
+    -------
+    tuple
+        The program's evaluation, its certificate, and the record: ``kept`` (whether a stage
+        was kept), ``kept_stage`` (its name or ``None``) and ``refused`` (each stage passed
+        over: its name, E and why).
+    """
+    refused: list[dict[str, object]] = []
+    if not stages:
+        return unpolished[0], unpolished[1], {"kept": False, "kept_stage": None, "refused": []}
+    exact = evaluate_plans(space.plans(np.array([x for _, x, _ in stages])), model, settings)
+    robust_ok = np.ones(len(stages), bool) if robust is None else robust.violation(exact) == 0.0
+    uncertified: tuple[Evaluation, Certificate, str] | None = None
+    for (name, _, fitness), evaluation, ok in zip(stages, exact, robust_ok, strict=True):
+        if not (isinstance(evaluation, Evaluation) and evaluation.feasible and ok):
+            refused.append({"stage": name, "E": fitness, "reason": "infeasible when re-evaluated"})
+            continue
+        certificate = certify_design(evaluation, model, settings)
+        if certificate.passed:
+            kept = {"kept": True, "kept_stage": name, "refused": refused}
+            return evaluation, certificate, kept
+        refused.append({"stage": name, "E": fitness, "reason": "rate certificate failed"})
+        uncertified = uncertified or (evaluation, certificate, name)
+    if unpolished[1].passed or uncertified is None:
+        return unpolished[0], unpolished[1], {"kept": False, "kept_stage": None, "refused": refused}
+    evaluation, certificate, name = uncertified
+    return evaluation, certificate, {"kept": True, "kept_stage": name, "refused": refused}
 
 
 def design(
@@ -482,10 +547,11 @@ def design(
     evidence["search_grid"] = grid.to_dict()
     if optimizer is Optimizer.CMAES and settings.cmaes.polish:
         ranked = [evaluation, *(c for c in candidates if c is not evaluation)]
-        polished, record = _polished(ranked, problem.space, model, settings, problem.robust)
-        if polished is not evaluation:
-            evaluation, certificate = first_certified([polished, evaluation], model, settings)
-        evidence["polish"] = record | {"kept": evaluation is polished}
+        stages, record = _polished(ranked, problem.space, model, settings, problem.robust)
+        evaluation, certificate, kept = _first_passing(
+            stages, (evaluation, certificate), problem.space, model, settings, problem.robust
+        )
+        evidence["polish"] = record | kept
         evidence["convergence"] = convergence(evidence)
     evidence["rate_certificate"] = certificate_record(certificate)
     scenarios = Scenarios.build(model, settings, seed)
