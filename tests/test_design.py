@@ -188,17 +188,14 @@ def test_search_evidence_lists_improvements_and_each_restarts_best() -> None:
 def test_convergence_needs_a_small_polish_gain_and_a_restart_that_did_not_help() -> None:
     from rehabplan.design_evidence import convergence
 
-    def evidence(polished: float, bests: list) -> dict:
-        runs = [{"restart": i, "best_E": b, "generations": 3} for i, b in enumerate(bests)]
-        return {"polish": {"E_unpolished": 100.0, "E_polished": polished}, "restarts": runs}
+    def evidence(polish_gain: float, restart_gain: float | None) -> dict:
+        return {"polish": {"polish_gain": polish_gain, "restart_gain": restart_gain}}
 
-    done = convergence(evidence(100.05, [90.0, 100.0, 100.02]))
-    assert done["converged"] and done["polish_gain"] == pytest.approx(5e-4)
-    assert done["last_restart_gain"] == pytest.approx(2e-4)
-    assert not convergence(evidence(100.2, [90.0, 100.0, 99.0]))["converged"]  # polish gained
-    assert not convergence(evidence(100.0, [90.0, 100.0]))["converged"]  # last restart gained
-    single = convergence(evidence(100.0, [100.0, None]))
-    assert single["last_restart_gain"] is None and not single["converged"]
+    done = convergence(evidence(5e-4, -2e-4))
+    assert done["converged"] and done["polish_gain"] == 5e-4 and done["restart_gain"] == -2e-4
+    assert not convergence(evidence(2e-3, 0.0))["converged"]  # the polish still gained
+    assert not convergence(evidence(0.0, 0.05))["converged"]  # the restart gained
+    assert not convergence(evidence(0.0, None))["converged"]  # no restart to confirm it
 
 
 @pytest.mark.parametrize("seed", SEEDS[:2])
@@ -227,8 +224,15 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert runs[0].designed.indices.E == pytest.approx(kept, rel=1e-9)
     assert polish["kept"] or search["rate_certificate"]["passed"]
     assert polish["kept"] == (polish["kept_stage"] is not None)
-    assert polish["method"] == "compass+cobyqa+compass" and polish["evaluations"] > 0
-    assert search["convergence"]["converged"] is False  # one run: no restart to confirm it
+    assert polish["method"].startswith("compass+cobyqa+compass") and polish["evaluations"] > 0
+    assert 1 <= len(polish["restarts"]) <= 4  # cmaes.force_restarts
+    verdict = search["convergence"]
+    assert verdict["restart_gain"] == polish["restarts"][-1]["gain"]
+    assert verdict["converged"] == (
+        verdict["polish_gain"] < 1e-3
+        and verdict["restart_gain"] is not None
+        and verdict["restart_gain"] < 1e-3
+    )
     assert all(f["feasible_dense"] for f in search["finalists"])
     rate = search["rate_certificate"]  # recorded whether or not this coarse design passes it
     assert rate["rate_hz"] == 2000.0 and rate["passed"] == (rate["failed"] == [])

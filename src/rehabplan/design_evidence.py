@@ -2,7 +2,7 @@
 
 :func:`search_evidence` reads a :class:`~rehabplan.search.SearchResult` (the last improvements
 of the best feasible E, each run's best, the finalists on both grids); :func:`convergence`
-says whether the polish and the last restart each improved E by less than
+says whether the polish and one further restart each improved E by less than
 :data:`CONVERGED_GAIN`.  :func:`rehabplan.designer.design` writes both into the program's
 evidence.
 """
@@ -20,8 +20,13 @@ CONVERGED_GAIN = 1e-3
 
 
 def convergence(evidence: dict) -> dict[str, object]:
-    """The stopping rule's verdict: converged when the polish and the last restart each
+    """The stopping rule's verdict: converged when the polish and one further restart each
     improved the best E by less than :data:`CONVERGED_GAIN` (relative).
+
+    The polish's gain is that of its last stage (the compass search that certifies a local
+    optimum) over the stage before it; the restart is the last restart of the polish over the
+    initial force (:func:`rehabplan.designer._restart`: a scan of initial forces for the best
+    motion, then the polish of the scan's best plan), whose gain is over the best E before it.
 
     Parameters
     ----------
@@ -31,21 +36,14 @@ def convergence(evidence: dict) -> dict[str, object]:
     Returns
     -------
     dict
-        ``polish_gain`` and ``last_restart_gain`` (relative; the latter ``None`` with fewer than
-        two runs that found a feasible plan) and ``converged``.
+        ``polish_gain`` and ``restart_gain`` (relative; the latter ``None`` when no restart ran
+        or its scan found no feasible plan) and ``converged``.
     """
-    polished = evidence["polish"]
-    polish_gain = (polished["E_polished"] - polished["E_unpolished"]) / abs(
-        polished["E_unpolished"]
-    )
-    bests = [r["best_E"] for r in evidence["restarts"] if r["best_E"] is not None]
-    restart_gain = None
-    if len(bests) >= 2:
-        before = max(bests[:-1])
-        restart_gain = (bests[-1] - before) / abs(before)
+    polish_gain = evidence["polish"]["polish_gain"]
+    restart_gain = evidence["polish"]["restart_gain"]
     return {
         "polish_gain": polish_gain,
-        "last_restart_gain": restart_gain,
+        "restart_gain": restart_gain,
         "converged": bool(
             polish_gain < CONVERGED_GAIN
             and restart_gain is not None

@@ -31,7 +31,7 @@ from enum import Enum
 import numpy as np
 
 from rehabplan.config import Patient
-from rehabplan.design_evidence import convergence, search_evidence
+from rehabplan.design_evidence import CONVERGED_GAIN, convergence, search_evidence
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
 from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.conventional import evaluate_conventional
@@ -400,6 +400,82 @@ def _polish_one(
     return stages, results
 
 
+FORCE = ("initial_force_N", "initial_force_rz_rad", "initial_force_ry_rad")
+"""The searched parameters of the initial force F_ext,0: magnitude, angles about z and y."""
+
+
+def force_scan(space: PlanSpace, x: np.ndarray, levels: tuple[int, int, int]) -> np.ndarray:
+    """The plan ``x`` with its initial force replaced by every force of a grid.
+
+    Parameters
+    ----------
+    space : PlanSpace
+        The search space (its bounds on the force's magnitude, N, and angles, rad).
+    x : ndarray, shape (n,)
+        A plan whose motion (every other parameter) is kept.
+    levels : tuple of int
+        Levels of the magnitude, the angle about z and the angle about y: each at the centres
+        of as many equal cells of its range (so neither a zero force, whose direction is
+        arbitrary, nor the poles ry = ±90°, where rz is, are scanned).
+
+    Returns
+    -------
+    ndarray, shape (prod(levels), n)
+        The scanned plans, in the search box.
+    """
+    k = [space.names.index(name) for name in FORCE]
+    axes = [
+        space.lower[i] + (space.upper[i] - space.lower[i]) * (np.arange(m) + 0.5) / m
+        for i, m in zip(k, levels, strict=True)
+    ]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(FORCE))
+    plans = np.repeat(np.asarray(x, dtype=float)[None, :], len(grid), axis=0)
+    plans[:, k] = grid
+    return plans
+
+
+def _restart(
+    dense: DesignProblem, x: np.ndarray, fitness: float, settings: Settings
+) -> tuple[list[Stage], dict[str, object], int]:
+    """One restart of the polish over the initial force: the scan (:func:`force_scan`) of the
+    best plan ``x`` (E ``fitness``) and the polish of its ``cmaes.force_scan_starts`` best
+    feasible plans of distinct force magnitudes (the best of each magnitude level, best
+    first).  Returns the best polish's stages, the record (each start's force, its scanned
+    and polished E, the gain over ``fitness``) and the evaluations; no stages when no scanned
+    plan is feasible."""
+    scanned = force_scan(dense.space, x, settings.cmaes.force_scan)
+    results = evaluate_plans(
+        dense.space.plans(scanned), dense.model, dense.settings, context=dense.context
+    )
+    violation = np.array([r.violation for r in results]) + dense._robust(results)
+    feasible = [
+        r for r, v in zip(results, violation, strict=True) if v == 0.0 and isinstance(r, Evaluation)
+    ]
+    evaluations = len(scanned)
+    k = [dense.space.names.index(name) for name in FORCE]
+    starts: dict[float, Evaluation] = {}  # the best scanned plan of each magnitude
+    for start in sorted(feasible, key=lambda r: -r.indices.E):
+        starts.setdefault(float(dense.space.vector(_plan_of(start))[k[0]]), start)
+    best: list[Stage] = []
+    polished: list[dict[str, object]] = []
+    for start in list(starts.values())[: settings.cmaes.force_scan_starts]:
+        stages, polishes = _polish_one(MarginDesignProblem.around(dense, start), start, settings)
+        evaluations += sum(p.evaluations for p in polishes)
+        force = dense.space.vector(_plan_of(start))[k]
+        polished.append(
+            {
+                "force": dict(zip(FORCE, force.tolist(), strict=True)),
+                "E_scan": start.indices.E,
+                "E_polished": stages[-1][2],
+            }
+        )
+        if not best or stages[-1][2] > best[-1][2]:
+            best = stages
+    gain = (best[-1][2] - fitness) / abs(fitness) if best else None
+    record: dict[str, object] = {"starts": polished, "gain": gain, "evaluations": evaluations}
+    return best, record, evaluations
+
+
 def _polished(
     candidates: list[Evaluation],
     space: PlanSpace,
@@ -408,9 +484,19 @@ def _polished(
     robust: Scenarios | None = None,
 ) -> tuple[list[Stage], dict[str, object]]:
     """Polish of the ``cmaes.polish_finalists`` best densely feasible plans on the program's own
-    grid (:func:`_polish_one`): the stages of the best result that improved on the best
-    candidate, best first, and the record (E before and after, evaluations, whether both
-    polishes converged, the accepted moves of the kept one, every polished finalist's E)."""
+    grid (:func:`_polish_one`), then up to ``cmaes.force_restarts`` restarts over the initial
+    force (:func:`_restart`), until one improves E by less than
+    :data:`~rehabplan.design_evidence.CONVERGED_GAIN`.
+
+    Returns
+    -------
+    tuple
+        Every stage that raised the best E, best first (the program is the first that passes
+        :func:`_first_passing`), and the record: E before and after, evaluations, whether the
+        polishes converged, the accepted moves of the best polish, every polished finalist's
+        E, each restart, and the stopping rule's gains (``polish_gain``: the last stage of the
+        best polish; ``restart_gain``: the last restart, ``None`` without one).
+    """
     cm = settings.cmaes
     context = Context.build(model, settings, least_squares=False)
     dense = DesignProblem(model, settings, space, context, settings, context, robust)
@@ -431,19 +517,37 @@ def _polished(
         improvements += [(done + n, e) for n, e in result.improvements]
         done += result.evaluations
     unpolished = candidates[0].indices.E
+    chain = list(stages)  # every stage in order of completion
+    polish_gain = (stages[-1][2] - stages[-2][2]) / abs(stages[-2][2])
+    restarts: list[dict[str, object]] = []
+    for _ in range(cm.force_restarts):
+        _, x, fitness = max(chain, key=lambda stage: stage[2])
+        restarted, record, evaluations = _restart(dense, x, fitness, settings)
+        total += evaluations
+        restarts.append(record)
+        chain += [(f"restart {len(restarts)} {name}", x, e) for name, x, e in restarted]
+        if restarted and restarted[-1][2] > fitness:
+            polish_gain = (restarted[-1][2] - restarted[-2][2]) / abs(restarted[-2][2])
+        if not restarted or (restarted[-1][2] - fitness) / abs(fitness) < CONVERGED_GAIN:
+            break
+    distinct: list[Stage] = []
+    for stage in chain:  # each stage that raised the best E so far
+        if stage[2] > (distinct[-1][2] if distinct else unpolished):
+            distinct.append(stage)
+    polished = distinct[-1][2] if distinct else unpolished
+    restart_gain = restarts[-1]["gain"] if restarts else None
     record = {
-        "method": "compass+cobyqa+compass",
+        "method": "compass+cobyqa+compass, restarted over the initial force",
         "E_unpolished": unpolished,
-        "E_polished": max(stages[-1][2], unpolished),
+        "E_polished": polished,
         "evaluations": total,
         "converged": all(result.converged for result in results[1:]),
         "improvements": [{"evaluations": n, "E": e} for n, e in improvements],
         "finalists": runs,
+        "restarts": restarts,
+        "polish_gain": polish_gain,
+        "restart_gain": restart_gain,
     }
-    distinct: list[Stage] = []
-    for stage in stages:  # each stage that moved past the one before (E never falls)
-        if stage[2] > (distinct[-1][2] if distinct else unpolished):
-            distinct.append(stage)
     return distinct[::-1], record
 
 

@@ -312,6 +312,16 @@ class CMAESSettings(Record):
     """The polish stops (converged) once its step is below this share of the range."""
     polish_max_evaluations: int = Field(300, ge=1, le=1_000_000)
     """Evaluation budget of the polish (on the program's grid)."""
+    force_restarts: int = Field(4, ge=0, le=20)
+    """Restarts of the polish over the initial force after it (0: none): each scans the
+    initial forces of ``force_scan`` for the best plan's motion and polishes the scan's best
+    feasible plan; they stop at the first that improves E by less than 0.1 %."""
+    force_scan: tuple[int, int, int] = (8, 8, 5)
+    """Levels of the restart's scan: magnitudes, angles about z and angles about y of the
+    initial force, each at the centres of as many equal cells of its search range."""
+    force_scan_starts: int = Field(1, ge=1, le=64)
+    """Scanned plans each restart polishes: the best feasible one of each force magnitude,
+    best first (the best polished one is kept)."""
 
     @model_validator(mode="after")
     def _polish_steps(self) -> CMAESSettings:
@@ -319,6 +329,8 @@ class CMAESSettings(Record):
             raise ValueError("polish_min_step must not exceed polish_step")
         if self.polish_min_radius > self.polish_radius:
             raise ValueError("polish_min_radius must not exceed polish_radius")
+        if not all(1 <= levels <= 64 for levels in self.force_scan):
+            raise ValueError("force_scan levels must each be in [1, 64]")
         return self
 
 
