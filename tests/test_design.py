@@ -218,10 +218,15 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert first == again
     search = runs[0].to_dict()["search"]
     polish = search["polish"]
-    assert polish["E_polished"] >= polish["E_unpolished"]
-    # the polished plan is kept unless it fails the rate certificate that the start passes
-    kept = polish["E_polished"] if polish["kept"] else polish["E_unpolished"]
-    assert runs[0].designed.indices.E == pytest.approx(kept, rel=1e-9)
+    assert polish["E_polished"] >= polish["E_unpolished"] and runs[0].designed.feasible
+    # the last polish stage that passes the exact re-evaluation and the rate certificate
+    assert runs[0].designed.indices.E == polish["E_kept"]
+    if not polish["kept"]:
+        assert polish["E_kept"] == pytest.approx(polish["E_unpolished"], rel=1e-9)
+    slack = 1e-9 * abs(polish["E_polished"])
+    assert polish["E_unpolished"] - slack <= polish["E_kept"] <= polish["E_polished"] + slack
+    names = [r["stage"] for r in polish["refused"]]
+    assert polish["kept_stage"] not in names and len(set(names)) == len(names)
     assert polish["kept"] or search["rate_certificate"]["passed"]
     assert polish["kept"] == (polish["kept_stage"] is not None)
     assert polish["method"].startswith("compass+cobyqa+compass") and polish["evaluations"] > 0
@@ -291,3 +296,25 @@ def test_a_refused_polish_stage_falls_back_to_the_stage_before_it(monkeypatch) -
         stages, (start, passed), space, model, settings
     )
     assert kept is start and not record["kept"] and len(record["refused"]) == 3
+
+
+def test_force_scan_keeps_the_motion_and_spans_the_force_box() -> None:
+    from rehabplan.designer import FORCE, force_scan
+    from rehabplan.exercise.plan import plan_space
+    from rehabplan.model.leg import build_model
+
+    settings = settings_from_dict({})
+    space = plan_space(build_model(rp.Patient(1.75, 70.0)), settings)
+    x = space.lower + 0.3 * (space.upper - space.lower)
+    levels = (3, 4, 2)
+    plans = force_scan(space, x, levels)
+    k = [space.names.index(name) for name in FORCE]
+    motion = [i for i in range(space.size) if i not in k]
+    assert plans.shape == (24, space.size)
+    assert np.array_equal(plans[:, motion], np.repeat(x[None, motion], 24, axis=0))
+    assert np.all(plans >= space.lower) and np.all(plans <= space.upper)
+    for i, m in zip(k, levels, strict=True):  # each level once per cell of its range
+        values = np.unique(plans[:, i])
+        cells = np.floor((values - space.lower[i]) / (space.upper[i] - space.lower[i]) * m)
+        assert len(values) == m and np.array_equal(cells, np.arange(m))
+    assert np.all(plans[:, k[0]] > 0.0)  # never the zero force, whose direction is arbitrary

@@ -572,12 +572,12 @@ def _first_passing(
     -------
     tuple
         The program's evaluation, its certificate, and the record: ``kept`` (whether a stage
-        was kept), ``kept_stage`` (its name or ``None``) and ``refused`` (each stage passed
-        over: its name, E and why).
+        was kept), ``kept_stage`` (its name or ``None``), ``E_kept`` (the program's E) and
+        ``refused`` (each stage passed over: its name, E and why).
     """
     refused: list[dict[str, object]] = []
     if not stages:
-        return unpolished[0], unpolished[1], {"kept": False, "kept_stage": None, "refused": []}
+        return unpolished[0], unpolished[1], _kept(unpolished[0], None, [])
     exact = evaluate_plans(space.plans(np.array([x for _, x, _ in stages])), model, settings)
     robust_ok = np.ones(len(stages), bool) if robust is None else robust.violation(exact) == 0.0
     uncertified: tuple[Evaluation, Certificate, str] | None = None
@@ -587,14 +587,26 @@ def _first_passing(
             continue
         certificate = certify_design(evaluation, model, settings)
         if certificate.passed:
-            kept = {"kept": True, "kept_stage": name, "refused": refused}
-            return evaluation, certificate, kept
+            return evaluation, certificate, _kept(evaluation, name, refused)
         refused.append({"stage": name, "E": fitness, "reason": "rate certificate failed"})
         uncertified = uncertified or (evaluation, certificate, name)
     if unpolished[1].passed or uncertified is None:
-        return unpolished[0], unpolished[1], {"kept": False, "kept_stage": None, "refused": refused}
+        return unpolished[0], unpolished[1], _kept(unpolished[0], None, refused)
     evaluation, certificate, name = uncertified
-    return evaluation, certificate, {"kept": True, "kept_stage": name, "refused": refused}
+    return evaluation, certificate, _kept(evaluation, name, refused)
+
+
+def _kept(
+    evaluation: Evaluation, stage: str | None, refused: list[dict[str, object]]
+) -> dict[str, object]:
+    """The record of :func:`_first_passing`'s choice: the kept stage (``None``: the
+    unpolished plan) and its exact E (N·s), and the stages refused."""
+    return {
+        "kept": stage is not None,
+        "kept_stage": stage,
+        "E_kept": evaluation.indices.E,
+        "refused": refused,
+    }
 
 
 def design(
