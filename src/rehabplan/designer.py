@@ -434,6 +434,12 @@ def force_scan(space: PlanSpace, x: np.ndarray, levels: tuple[int, int, int]) ->
     return plans
 
 
+def _gain(new: float, old: float) -> float:
+    """Relative gain of E from ``old`` to ``new`` (N·s each), relative to ``|old|`` (to 1 N·s
+    when ``old`` is smaller)."""
+    return (new - old) / max(abs(old), 1.0)
+
+
 def _restart(
     dense: DesignProblem, x: np.ndarray, fitness: float, settings: Settings
 ) -> tuple[list[Stage], dict[str, object], int]:
@@ -471,7 +477,7 @@ def _restart(
         )
         if not best or stages[-1][2] > best[-1][2]:
             best = stages
-    gain = (best[-1][2] - fitness) / abs(fitness) if best else None
+    gain = _gain(best[-1][2], fitness) if best else None
     record: dict[str, object] = {"starts": polished, "gain": gain, "evaluations": evaluations}
     return best, record, evaluations
 
@@ -518,7 +524,7 @@ def _polished(
         done += result.evaluations
     unpolished = candidates[0].indices.E
     chain = list(stages)  # every stage in order of completion
-    polish_gain = (stages[-1][2] - stages[-2][2]) / abs(stages[-2][2])
+    polish_gain = _gain(stages[-1][2], stages[-2][2])
     restarts: list[dict[str, object]] = []
     for _ in range(cm.force_restarts):
         _, x, fitness = max(chain, key=lambda stage: stage[2])
@@ -527,8 +533,8 @@ def _polished(
         restarts.append(record)
         chain += [(f"restart {len(restarts)} {name}", x, e) for name, x, e in restarted]
         if restarted and restarted[-1][2] > fitness:
-            polish_gain = (restarted[-1][2] - restarted[-2][2]) / abs(restarted[-2][2])
-        if not restarted or (restarted[-1][2] - fitness) / abs(fitness) < CONVERGED_GAIN:
+            polish_gain = _gain(restarted[-1][2], restarted[-2][2])
+        if not restarted or _gain(restarted[-1][2], fitness) < CONVERGED_GAIN:
             break
     distinct: list[Stage] = []
     for stage in chain:  # each stage that raised the best E so far
