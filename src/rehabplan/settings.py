@@ -316,7 +316,7 @@ class CMAESSettings(Record):
     """Restarts of the polish over the initial force after it (0: none): each scans the
     initial forces of ``force_scan`` for the best plan's motion and polishes the scan's best
     feasible plan; they stop at the first that improves E by less than 0.1 %."""
-    force_scan: tuple[int, int, int] = (8, 8, 5)
+    force_scan: tuple[int, int, int] = (8, 16, 9)
     """Levels of the restart's scan: magnitudes, angles about z and angles about y of the
     initial force, each at the centres of as many equal cells of its search range."""
     force_scan_starts: int = Field(1, ge=1, le=64)
