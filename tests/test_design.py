@@ -188,17 +188,14 @@ def test_search_evidence_lists_improvements_and_each_restarts_best() -> None:
 def test_convergence_needs_a_small_polish_gain_and_a_restart_that_did_not_help() -> None:
     from rehabplan.design_evidence import convergence
 
-    def evidence(polished: float, bests: list) -> dict:
-        runs = [{"restart": i, "best_E": b, "generations": 3} for i, b in enumerate(bests)]
-        return {"polish": {"E_unpolished": 100.0, "E_polished": polished}, "restarts": runs}
+    def evidence(polish_gain: float, restart_gain: float | None) -> dict:
+        return {"polish": {"polish_gain": polish_gain, "restart_gain": restart_gain}}
 
-    done = convergence(evidence(100.05, [90.0, 100.0, 100.02]))
-    assert done["converged"] and done["polish_gain"] == pytest.approx(5e-4)
-    assert done["last_restart_gain"] == pytest.approx(2e-4)
-    assert not convergence(evidence(100.2, [90.0, 100.0, 99.0]))["converged"]  # polish gained
-    assert not convergence(evidence(100.0, [90.0, 100.0]))["converged"]  # last restart gained
-    single = convergence(evidence(100.0, [100.0, None]))
-    assert single["last_restart_gain"] is None and not single["converged"]
+    done = convergence(evidence(5e-4, -2e-4))
+    assert done["converged"] and done["polish_gain"] == 5e-4 and done["restart_gain"] == -2e-4
+    assert not convergence(evidence(2e-3, 0.0))["converged"]  # the polish still gained
+    assert not convergence(evidence(0.0, 0.05))["converged"]  # the restart gained
+    assert not convergence(evidence(0.0, None))["converged"]  # no restart to confirm it
 
 
 @pytest.mark.parametrize("seed", SEEDS[:2])
@@ -221,13 +218,26 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert first == again
     search = runs[0].to_dict()["search"]
     polish = search["polish"]
-    assert polish["E_polished"] >= polish["E_unpolished"]
-    # the polished plan is kept unless it fails the rate certificate that the start passes
-    kept = polish["E_polished"] if polish["kept"] else polish["E_unpolished"]
-    assert runs[0].designed.indices.E == pytest.approx(kept, rel=1e-9)
+    assert polish["E_polished"] >= polish["E_unpolished"] and runs[0].designed.feasible
+    # the last polish stage that passes the exact re-evaluation and the rate certificate
+    assert runs[0].designed.indices.E == polish["E_kept"]
+    if not polish["kept"]:
+        assert polish["E_kept"] == pytest.approx(polish["E_unpolished"], rel=1e-9)
+    slack = 1e-9 * abs(polish["E_polished"])
+    assert polish["E_unpolished"] - slack <= polish["E_kept"] <= polish["E_polished"] + slack
+    names = [r["stage"] for r in polish["refused"]]
+    assert polish["kept_stage"] not in names and len(set(names)) == len(names)
     assert polish["kept"] or search["rate_certificate"]["passed"]
-    assert polish["method"] == "compass+cobyqa+compass" and polish["evaluations"] > 0
-    assert search["convergence"]["converged"] is False  # one run: no restart to confirm it
+    assert polish["kept"] == (polish["kept_stage"] is not None)
+    assert polish["method"].startswith("compass+cobyqa+compass") and polish["evaluations"] > 0
+    assert 1 <= len(polish["restarts"]) <= 4  # cmaes.force_restarts
+    verdict = search["convergence"]
+    assert verdict["restart_gain"] == polish["restarts"][-1]["gain"]
+    assert verdict["converged"] == (
+        verdict["polish_gain"] < 1e-3
+        and verdict["restart_gain"] is not None
+        and verdict["restart_gain"] < 1e-3
+    )
     assert all(f["feasible_dense"] for f in search["finalists"])
     rate = search["rate_certificate"]  # recorded whether or not this coarse design passes it
     assert rate["rate_hz"] == 2000.0 and rate["passed"] == (rate["failed"] == [])
@@ -240,3 +250,71 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
         "safety": SAFETY,
         "tried": [],
     }
+
+
+def test_a_refused_polish_stage_falls_back_to_the_stage_before_it(monkeypatch) -> None:
+    import rehabplan.designer as designer
+    from rehabplan.evaluation.plans import evaluate_plans
+    from rehabplan.exercise.plan import plan_space
+    from rehabplan.model.leg import build_model
+
+    settings = settings_from_dict(QUICK)
+    model = build_model(rp.Patient(1.75, 70.0))
+    space = plan_space(model, settings)
+    x = space.lower + (space.upper - space.lower) * np.random.default_rng(0).random(
+        (160, space.size)
+    )
+    feasible = [e for e in evaluate_plans(space.plans(x), model, settings) if e.feasible]
+    assert len(feasible) >= 4  # a precondition: a quarter of QUICK's plans are feasible
+    start, *better = sorted(feasible, key=lambda e: e.indices.E)[-4:]
+    stages = [
+        (name, space.vector(e.plan), e.indices.E)
+        for name, e in zip(designer.STAGES, better, strict=True)
+    ][::-1]  # best first, as the polish returns them
+    refused = [stages[0][1]]  # the last stage's plan fails its rate certificate
+
+    class Verdict:  # the rate certificate's verdict alone (the coarse QUICK grid fails it)
+        def __init__(self, passed: bool) -> None:
+            self.passed = passed
+
+    def certify(evaluation, *args):
+        x = space.vector(evaluation.plan)
+        return Verdict(not any(np.allclose(x, r, rtol=0, atol=1e-12) for r in refused))
+
+    monkeypatch.setattr(designer, "certify_design", certify)
+    passed = Verdict(True)
+    kept, certificate, record = designer._first_passing(
+        stages, (start, passed), space, model, settings
+    )
+    assert record["kept"] and record["kept_stage"] == stages[1][0]
+    assert certificate.passed and kept.feasible
+    assert np.allclose(space.vector(kept.plan), stages[1][1], rtol=0, atol=1e-12)
+    assert [r["stage"] for r in record["refused"]] == [stages[0][0]]
+    # every stage refused: the unpolished plan when its certificate passed
+    refused += [s[1] for s in stages]
+    kept, certificate, record = designer._first_passing(
+        stages, (start, passed), space, model, settings
+    )
+    assert kept is start and not record["kept"] and len(record["refused"]) == 3
+
+
+def test_force_scan_keeps_the_motion_and_spans_the_force_box() -> None:
+    from rehabplan.designer import FORCE, force_scan
+    from rehabplan.exercise.plan import plan_space
+    from rehabplan.model.leg import build_model
+
+    settings = settings_from_dict({})
+    space = plan_space(build_model(rp.Patient(1.75, 70.0)), settings)
+    x = space.lower + 0.3 * (space.upper - space.lower)
+    levels = (3, 4, 2)
+    plans = force_scan(space, x, levels)
+    k = [space.names.index(name) for name in FORCE]
+    motion = [i for i in range(space.size) if i not in k]
+    assert plans.shape == (24, space.size)
+    assert np.array_equal(plans[:, motion], np.repeat(x[None, motion], 24, axis=0))
+    assert np.all(plans >= space.lower) and np.all(plans <= space.upper)
+    for i, m in zip(k, levels, strict=True):  # each level once per cell of its range
+        values = np.unique(plans[:, i])
+        cells = np.floor((values - space.lower[i]) / (space.upper[i] - space.lower[i]) * m)
+        assert len(values) == m and np.array_equal(cells, np.arange(m))
+    assert np.all(plans[:, k[0]] > 0.0)  # never the zero force, whose direction is arbitrary
