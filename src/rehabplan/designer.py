@@ -33,7 +33,7 @@ from rehabplan.design_evidence import convergence, search_evidence
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
 from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.conventional import evaluate_conventional
-from rehabplan.evaluation.plans import evaluate_plans
+from rehabplan.evaluation.plans import Refiner, evaluate_plans
 from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, PlanSpace, plan_space
 from rehabplan.model.leg import LegModel, build_model
@@ -157,7 +157,11 @@ class DesignProblem:
     def evaluate(self, x: np.ndarray) -> Evaluated:
         """Fitness E (to maximise) and violation (0 = feasible) of each plan."""
         results = evaluate_plans(
-            self.space.plans(x), self.model, self.settings, context=self.context
+            self.space.plans(x),
+            self.model,
+            self.settings,
+            context=self.context,
+            refine=self.refiner,
         )
         fitness = np.array([r.indices.E if isinstance(r, Evaluation) else 0.0 for r in results])
         violation = np.array([r.violation for r in results]) + self._robust(results)
@@ -170,12 +174,18 @@ class DesignProblem:
                 self.model,
                 self.dense_settings,
                 context=self.dense_context,
+                refine=self.refiner,
             )
             fitness[rows] = [r.indices.E if isinstance(r, Evaluation) else 0.0 for r in dense]
             violation[rows] = np.array([r.violation for r in dense]) + self._robust(dense)
             ok = violation[rows] == 0.0
             self.finalists.offer(x[rows[ok]], fitness[rows[ok]], coarse[ok])
         return Evaluated(fitness=fitness, violation=violation)
+
+    @property
+    def refiner(self) -> Refiner | None:
+        """The robust scenarios' joint force design, if ``[robust] force_design = "joint"``."""
+        return None if self.robust is None else self.robust.refiner
 
     def _robust(self, results: list[Evaluation | Rejection]) -> np.ndarray:
         """Robust violation of each result (zeros without ``[robust]`` scenarios)."""
@@ -232,7 +242,7 @@ class MarginDesignProblem:
     def _results(self, x: np.ndarray) -> tuple[list[Evaluation | Rejection], np.ndarray]:
         p = self.problem
         results = evaluate_plans(
-            p.space.plans(self.in_box(x)), p.model, p.settings, context=p.context
+            p.space.plans(self.in_box(x)), p.model, p.settings, context=p.context, refine=p.refiner
         )
         return results, p._robust(results)
 
@@ -317,7 +327,9 @@ def _densely_feasible(
         finalists, coarse = problem.finalists.x, problem.finalists.coarse_fitness
     else:
         finalists, coarse = np.asarray(result.x)[None, :], [result.fitness]
-    evaluations = evaluate_plans(problem.space.plans(finalists), model, settings)
+    evaluations = evaluate_plans(
+        problem.space.plans(finalists), model, settings, refine=problem.refiner
+    )
     robust_ok = problem._robust(evaluations) == 0.0
     feasible = [
         e
@@ -420,7 +432,7 @@ def _polished(
     }
     if fitness <= candidates[0].indices.E:
         return candidates[0], record
-    (polished,) = evaluate_plans(space.plans(x[None, :]), model, settings)
+    (polished,) = evaluate_plans(space.plans(x[None, :]), model, settings, refine=dense.refiner)
     if not (isinstance(polished, Evaluation) and polished.feasible):  # not expected: guard
         return candidates[0], record
     if robust is not None and robust.violation([polished])[0] > 0.0:  # not expected: guard

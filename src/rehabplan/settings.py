@@ -359,11 +359,17 @@ class RobustSettings(Record):
     peak shear must stay under ``knee_shear_N − margin_N``.  K scenarios bound a new patient's
     exceedance only by about 1/(K + 1) when the worst sits at the limit; the margin buys the
     rest (docs/method.md §21)."""
+    force_design: Literal["nominal", "joint"] = "nominal"
+    """How the robot force of a plan is designed: ``"nominal"`` on the nominal model only (the
+    scenarios just check it), ``"joint"`` for the nominal model and the required scenarios at
+    once (:mod:`rehabplan.robot.robust_force_design`, docs/method.md §21)."""
 
     @model_validator(mode="after")
     def _quantile_needs_scenarios(self) -> RobustSettings:
         if self.quantile is not None and self.scenarios == 0:
             raise ValueError("quantile needs scenarios ≥ 1")
+        if self.force_design == "joint" and self.scenarios == 0:
+            raise ValueError("force_design = 'joint' needs scenarios ≥ 1")
         if self.margin_N > 0.0 and self.scenarios == 0:
             raise ValueError("margin_N needs scenarios ≥ 1")
         return self

@@ -4,6 +4,8 @@ knee loads → indices and constraints, one :class:`~rehabplan.evaluation.record
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from rehabplan.errors import InfeasibleError, ModelError
@@ -20,15 +22,20 @@ from rehabplan.exercise.indices import (
 from rehabplan.exercise.limits import Constraint, check_limits
 from rehabplan.exercise.plan import Plan
 from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle
+from rehabplan.model.analysis import MotionAnalysis
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
-from rehabplan.robot.force_design import design_force
+from rehabplan.robot.force_design import ForceDesign, design_force
 from rehabplan.robot.force_direction import force_direction
-from rehabplan.robot.muscle_solve import torque_capacity_excess
+from rehabplan.robot.muscle_solve import MuscleModel, torque_capacity_excess
 from rehabplan.settings import Settings
 
 TORQUE_SCALE_N_M = 10.0
 """Normalisation of unbalanced muscle torque in the violation sum (N·m)."""
+Refiner = Callable[[MotionAnalysis, MuscleModel, ForceDesign, int], ForceDesign]
+"""Corrects the nominal force design of consecutive plans' frames (analysis, the nominal
+muscle model, the design, frames per plan), e.g. for robust scenarios
+(:meth:`rehabplan.uncertainty.robust.Scenarios.refine`)."""
 
 
 def _cycle_of(plans: list[Plan], context: Context) -> QuinticCycle:
@@ -49,13 +56,20 @@ def _violation(constraints: tuple[Constraint, ...]) -> float:
 
 
 def evaluate_plans(
-    plans: list[Plan], model: LegModel, settings: Settings, *, context: Context | None = None
+    plans: list[Plan],
+    model: LegModel,
+    settings: Settings,
+    *,
+    context: Context | None = None,
+    refine: Refiner | None = None,
 ) -> list[Evaluation | Rejection]:
     """Evaluate a batch of plans in one vectorised pass.
 
     Plans whose paths break a range, speed or timing limit, and plans whose torques the
     muscles certainly cannot supply at the initial force (a necessary per-DOF capacity test),
-    are returned as :class:`Rejection` without the expensive force design.
+    are returned as :class:`Rejection` without the expensive force design.  ``refine``, when
+    given, corrects the nominal force design before the plans are assembled (the robust
+    design's joint force).
 
     Returns
     -------
@@ -113,6 +127,8 @@ def evaluate_plans(
             max_update_steps=s.robot.max_update_steps,
             max_exact_steps=s.robot.max_exact_steps,
         )
+        if refine is not None:
+            design = refine(part, context.muscles, design, n)
         torques = part.torques(design.f_ext)
         kept_f0 = f0[kept * n]
         e_tau = torque_rate_indices(subset(sub_cycle, kept), kept_f0, context)

@@ -29,6 +29,7 @@ from rehabplan.model.leg import LegModel, build_model
 from rehabplan.program import SCHEMA_VERSION, Program
 from rehabplan.search import SearchResult
 from rehabplan.settings import Settings, settings_from_dict
+from rehabplan.uncertainty.robust import Scenarios
 
 PROGRAM_FILE = "program.json"
 """The design's record in its output folder."""
@@ -346,7 +347,11 @@ def load_design(folder: str | Path) -> LoadedDesign:
             f"{path}: designed with rehabplan {record['rehabplan_version']}, reading with {__version__}",
             stacklevel=2,
         )
-    evaluation = evaluate_plans([plan], model, settings)[0]
+    refine = None
+    if settings.robust.force_design == "joint":  # the force was designed for the scenarios too
+        scenarios = Scenarios.build(model, settings, int(record["seed"]), least_squares=False)
+        refine = None if scenarios is None else scenarios.refiner
+    evaluation = evaluate_plans([plan], model, settings, refine=refine)[0]
     return LoadedDesign(
         folder=folder,
         record=record,

@@ -25,10 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehabplan.evaluation.context import Context
-from rehabplan.evaluation.plans import TORQUE_SCALE_N_M
+from rehabplan.evaluation.plans import TORQUE_SCALE_N_M, Refiner
 from rehabplan.evaluation.records import Evaluation, Rejection
+from rehabplan.model.analysis import MotionAnalysis
 from rehabplan.model.leg import LegModel
-from rehabplan.robot.muscle_solve import solve_muscles
+from rehabplan.robot.force_design import ForceDesign
+from rehabplan.robot.muscle_solve import MuscleModel, MuscleSolution, solve_muscles
+from rehabplan.robot.robust_force_design import Selector, design_force_jointly
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
 
@@ -87,6 +90,10 @@ class Scenarios:
     shear_limit_N: float
     reserve_max_N_m: float
     margin_N: float = 0.0
+    force_design: str = "nominal"
+    nominal_target_N: float = 0.0
+    max_force_N: float = 0.0
+    max_steps: int = 30
 
     @classmethod
     def build(
@@ -109,12 +116,96 @@ class Scenarios:
             for row in z
         )
         required = k if robust.quantile is None else math.ceil(robust.quantile * k - 1e-9)
+        limit = settings.limits.knee_shear_N
         return cls(
             contexts,
             max(1, required),
-            settings.limits.knee_shear_N,
+            limit,
             settings.muscles.reserve_max_N_m,
             robust.margin_N,
+            robust.force_design,
+            limit - settings.robot.shear_margin_N - settings.robot.online_margin_N,
+            settings.robot.max_force_N,
+            settings.robot.max_exact_steps,
+        )
+
+    @property
+    def refiner(self) -> Refiner | None:
+        """:meth:`refine` with ``[robust] force_design = "joint"``, else ``None`` (the force is
+        designed on the nominal model only)."""
+        return self.refine if self.force_design == "joint" else None
+
+    def refine(
+        self, analysis: MotionAnalysis, muscles: MuscleModel, design: ForceDesign, frames: int
+    ) -> ForceDesign:
+        """The nominal ``design`` of consecutive plans (``frames`` each) corrected so that the
+        required scenarios keep ``limit − margin_N`` too (:func:`design_force_jointly`).
+
+        Without a quantile every scenario is constrained; with one, each plan's
+        :attr:`required` scenarios of smallest violation under the nominal force (the order
+        :meth:`order_violation` checks)."""
+        s = self.contexts[0].settings
+        geometry = self.contexts[0].model.motion_geometry(analysis.q)
+        models = [(analysis, muscles)] + [
+            (
+                c.model.analyse(
+                    analysis.q,
+                    analysis.qd,
+                    analysis.qdd,
+                    coriolis=s.exercise.coriolis,
+                    axis=s.knee.compression_axis,
+                    geometry=geometry,
+                ),
+                c.muscles,
+            )
+            for c in self.contexts
+        ]
+        targets = np.array(
+            [self.nominal_target_N] + [self.shear_limit_N - self.margin_N] * len(self.contexts)
+        )
+        joint = design_force_jointly(
+            models,
+            design,
+            self._selector(frames),
+            targets,
+            self.shear_limit_N,
+            max_force_N=self.max_force_N,
+            max_steps=self.max_steps,
+        )
+        return joint.nominal
+
+    def _selector(self, frames: int) -> Selector:
+        """The constrained models of :meth:`refine`: the nominal one, and per plan the
+        :attr:`required` scenarios of smallest violation."""
+        k = len(self.contexts)
+
+        def select(size: np.ndarray, solutions: Sequence[MuscleSolution]) -> np.ndarray:
+            mask = np.ones(size.shape, dtype=bool)
+            if self.required == k:
+                return mask
+            residual = np.stack([np.linalg.norm(m.residual_torque, axis=1) for m in solutions])
+            residual[residual <= BALANCE_TOLERANCE_N_M] = 0.0
+            reserve = np.stack([np.abs(m.reserve_torque).max(axis=1) for m in solutions])
+            plans = size.shape[1] // frames
+            peaks = [v[1:].reshape(k, plans, frames).max(axis=2) for v in (size, residual, reserve)]
+            violation = self._violation(*peaks)  # (K, plans)
+            chosen = np.argsort(violation, axis=0, kind="stable")[: self.required]
+            keep = np.zeros((k, plans), dtype=bool)
+            np.put_along_axis(keep, chosen, True, axis=0)
+            mask[1:] = np.repeat(keep, frames, axis=1)
+            return mask
+
+        return select
+
+    def _violation(
+        self, shear: np.ndarray, residual: np.ndarray, reserve: np.ndarray
+    ) -> np.ndarray:
+        """Normalised violation of peak shears, unbalanced torques and reserve torques."""
+        target = self.shear_limit_N - self.margin_N
+        return (
+            np.maximum(0.0, shear - target) / self.shear_limit_N
+            + residual / TORQUE_SCALE_N_M
+            + np.maximum(0.0, reserve - self.reserve_max_N_m) / TORQUE_SCALE_N_M
         )
 
     def play(self, evaluations: Sequence[Evaluation]) -> list[ScenarioOutcome]:
@@ -150,12 +241,7 @@ class Scenarios:
                 zip(*(np.split(v, ends) for v in (frames, unbalanced, reserves)), strict=True)
             ):
                 shear[i, j], residual[i, j], reserve[i, j] = a.max(), b.max(), c.max()
-        target = self.shear_limit_N - self.margin_N
-        violation = (
-            np.maximum(0.0, shear - target) / self.shear_limit_N
-            + residual / TORQUE_SCALE_N_M
-            + np.maximum(0.0, reserve - self.reserve_max_N_m) / TORQUE_SCALE_N_M
-        )
+        violation = self._violation(shear, residual, reserve)
         return [ScenarioOutcome(shear[i], residual[i], reserve[i], violation[i]) for i in range(p)]
 
     def violation(self, results: Sequence[Evaluation | Rejection]) -> np.ndarray:
@@ -192,6 +278,7 @@ class Scenarios:
             "required": self.required,
             "scenario_stream": SCENARIO_STREAM,
             "margin_N": self.margin_N,
+            "force_design": self.force_design,
             "scenarios_feasible": int(np.sum(outcome.violation == 0.0)),
             "scenario_peak_shear_N": [float(v) for v in outcome.peak_shear_N],
             "scenario_unbalanced": int(np.sum(outcome.residual_N_m > 0.0)),
