@@ -24,13 +24,19 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 import rehabplan as rp  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
 from rehabplan.errors import InfeasibleError  # noqa: E402
 from rehabplan.io.outputs import write_program_outputs  # noqa: E402
 from rehabplan.io.program_folder import load_design  # noqa: E402
+from rehabplan.robot.force_design import design_force  # noqa: E402
+from rehabplan.robot.force_direction import force_direction  # noqa: E402
+from rehabplan.robot.muscle_solve import solve_muscles  # noqa: E402
 from rehabplan.settings import settings_from_dict  # noqa: E402
 from rehabplan.uncertainty.certificate import SHEAR, certify_uncertain, design_program  # noqa: E402
+from rehabplan.uncertainty.robust import Scenarios  # noqa: E402
 from rehabplan.uncertainty.sampling import GROUPS  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "robust.md"
@@ -69,14 +75,87 @@ def _cert_line(name: str, record: dict, seconds: float) -> str:
     )
 
 
+DIAGNOSIS_STARTS_N = 40.0
+"""Size of the six axis-aligned starting forces of the diagnosis's per-scenario designs (N)."""
+
+
+def _diagnose(program, settings) -> list[str]:
+    """Why the nominal program fails on each of the K scenarios (its motion on the dense grid):
+    under its own force, whether a force designed on the scenario alone (from the plan's force,
+    the program's, ~zero and six 40 N axis forces) keeps the shear within the limit on every
+    frame, and whether the scenario balances with no robot force at all."""
+    scenarios = Scenarios.build(program.model, settings, SEED)
+    assert scenarios is not None  # the robust settings have scenarios
+    e = program.designed
+    s, limit = settings, settings.limits.knee_shear_N
+    plan = e.plan
+    starts = [
+        plan.force_N * force_direction(plan.force_rz, plan.force_ry),
+        e.f_ext,
+        1e-3 * np.eye(3)[0],
+    ]
+    starts += [DIAGNOSIS_STARTS_N * d for d in np.vstack([np.eye(3), -np.eye(3)])]
+    geometry = scenarios.contexts[0].model.motion_geometry(e.q)
+    counts = dict.fromkeys(("kept", "own force", "no force found", "unbalanced"), 0)
+    lines = [
+        "| scenario | peak shear, program's force (N) | unbalanced frames | "
+        "unbalanced frames, no force | frames some own force keeps ≤ limit | verdict |",
+        "|---:|---:|---:|---:|---:|---|",
+    ]
+    n = e.q.shape[0]
+    for k, c in enumerate(scenarios.contexts):
+        a = c.model.analyse(
+            e.q,
+            e.qd,
+            e.qdd,
+            coriolis=s.exercise.coriolis,
+            axis=s.knee.compression_axis,
+            geometry=geometry,
+        )
+        m = solve_muscles(a, c.muscles, e.f_ext, trajectory=True)
+        shear = a.knee_load(m.forces, e.f_ext).shear_magnitude_N
+        unbalanced = int(np.sum(np.linalg.norm(m.residual_torque, axis=1) > 1e-6))
+        free = solve_muscles(a, c.muscles, np.zeros((n, 3)), trajectory=True)
+        unbalanced_free = int(np.sum(np.linalg.norm(free.residual_torque, axis=1) > 1e-6))
+        ok = np.zeros(n, dtype=bool)
+        for start in starts:
+            ok |= design_force(
+                a, c.muscles, np.broadcast_to(start, (n, 3)), limit, max_force_N=s.robot.max_force_N
+            ).feasible
+        if unbalanced == 0 and shear.max() <= limit:
+            verdict = "kept"
+        elif ok.all():
+            verdict = "own force"
+        else:
+            verdict = "no force found"
+        counts[verdict] += 1
+        counts["unbalanced"] += unbalanced > 0
+        lines.append(
+            f"| {k} | {shear.max():.1f} | {unbalanced} | {unbalanced_free} | "
+            f"{int(ok.sum())} of {n} | {verdict} |"
+        )
+    summary = (
+        f"Of {len(scenarios.contexts)} scenarios: {counts['kept']} kept by the program's "
+        f"force, {counts['own force']} kept on every frame by a force designed on the "
+        f"scenario alone (the nominal force design is the only cause), "
+        f"{counts['no force found']} with frames no designed force keeps within the limit "
+        f"(from any of {len(starts)} starts); {counts['unbalanced']} are unbalanced under "
+        "the program's force."
+    )
+    return [summary, "", *lines]
+
+
 def main(args: argparse.Namespace) -> str:
     values = {"uncertainty": dict.fromkeys(GROUPS, args.scale)}
     nominal_settings = settings_from_dict(values)
-    robust = {"scenarios": args.scenarios, "margin_N": args.margin} | (
-        {} if args.quantile is None else {"quantile": args.quantile}
-    )
+    robust = {
+        "scenarios": args.scenarios,
+        "margin_N": args.margin,
+        "force_design": args.force_design,
+    } | ({} if args.quantile is None else {"quantile": args.quantile})
     robust_settings = settings_from_dict(values | {"robust": robust})
     nominal, t_nominal, c_nominal, _ = _run(nominal_settings, args.optimizer)
+    diagnosis = _diagnose(nominal, robust_settings)
     found, t_robust, c_robust, why = _run(robust_settings, args.optimizer)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -94,7 +173,7 @@ def main(args: argparse.Namespace) -> str:
         f"{platform.python_version()}; 2 cores shared with other jobs (times are upper bounds).",
         f"Standard adult, paper settings, optimiser `{args.optimizer}`, seed {SEED}; uncertainty "
         f"spreads × {args.scale:g}; robust: K = {args.scenarios} scenarios (stream 1 of seed "
-        f"{SEED}), margin {args.margin:g} N, "
+        f"{SEED}), margin {args.margin:g} N, force designed `{args.force_design}`, "
         + ("all required" if args.quantile is None else f"quantile {args.quantile:g}")
         + f"; certificates on independent samples (seed {CERT_SEED}, stream 0).",
         "",
@@ -128,6 +207,15 @@ def main(args: argparse.Namespace) -> str:
         ]
     lines += [
         "",
+        "Times are CPU seconds of this process (`time.process_time`) and wall seconds; the "
+        "machine is shared, so CPU time is the comparable one.",
+        "",
+        "## The nominal program on the robust scenarios",
+        "",
+        *diagnosis,
+        "",
+        "## Certificates",
+        "",
         "| program | samples | P(shear > limit) | 95 % CI | unbalanced | median peak (N) | "
         "95 % peak (N) | certificate time (s) |",
         "|---|---:|---:|---|---:|---:|---:|---:|",
@@ -146,6 +234,7 @@ if __name__ == "__main__":
     parser.add_argument("--quantile", type=float)
     parser.add_argument("--scenarios", type=int, default=16)
     parser.add_argument("--margin", type=float, default=0.0)
+    parser.add_argument("--force-design", default="joint", choices=["nominal", "joint"])
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--nominal-samples", type=int, default=200)
     parser.add_argument("--out", type=Path, default=RESULTS)
