@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from rehabplan.errors import ConfigError
-from rehabplan.model.analysis import MotionAnalysis
+from rehabplan.model.analysis import KneeLoad, MotionAnalysis
 from rehabplan.online.correction import min_norm_step
 from rehabplan.robot.force_design import (
     NEWTON_MAX_STEP_N,
@@ -269,6 +269,32 @@ def design_force_jointly(
         feasible=nominal_ok,
     )
     return JointForceDesign(nominal, size, balanced, mask, targets, feasible)
+
+
+def put_design(design: ForceDesign, rows: np.ndarray, part: ForceDesign) -> ForceDesign:
+    """``design`` with the frames ``rows`` replaced by ``part``'s."""
+    arrays = {
+        name: getattr(design, name).copy()
+        for name in (
+            "f_ext",
+            "iterations",
+            "method",
+            "shear_margin_N",
+            "force_margin_N",
+            "feasible",
+        )
+    }
+    for name, whole in arrays.items():
+        whole[rows] = getattr(part, name)
+    names = ("force_N", "compression_N", "shear_N", "shear_magnitude_N")
+    knee = {f: getattr(design.knee, f).copy() for f in names}
+    for f, whole in knee.items():
+        whole[rows] = getattr(part.knee, f)
+    return ForceDesign(
+        muscles=_put(design.muscles, rows, part.muscles),
+        knee=KneeLoad(axis=design.knee.axis, **knee),
+        **arrays,
+    )
 
 
 def _take(solution: MuscleSolution, rows: np.ndarray) -> MuscleSolution:

@@ -31,7 +31,7 @@ from rehabplan.model.analysis import MotionAnalysis
 from rehabplan.model.leg import LegModel
 from rehabplan.robot.force_design import ForceDesign
 from rehabplan.robot.muscle_solve import MuscleModel, MuscleSolution, solve_muscles
-from rehabplan.robot.robust_force_design import Selector, design_force_jointly
+from rehabplan.robot.robust_force_design import Selector, design_force_jointly, put_design
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
 
@@ -143,7 +143,20 @@ class Scenarios:
 
         Without a quantile every scenario is constrained; with one, each plan's
         :attr:`required` scenarios of smallest violation under the nominal force (the order
-        :meth:`order_violation` checks)."""
+        :meth:`order_violation` checks).  Only plans the nominal design keeps feasible on
+        every frame are corrected (the others stay nominally infeasible whatever the force of
+        their feasible frames, and are never played on the scenarios)."""
+        plans = design.feasible.reshape(-1, frames).all(axis=1)
+        if not plans.any():
+            return design
+        rows = np.flatnonzero(np.repeat(plans, frames))
+        part = self._refine_rows(analysis.take(rows), muscles, design.take(rows), frames)
+        return put_design(design, rows, part)
+
+    def _refine_rows(
+        self, analysis: MotionAnalysis, muscles: MuscleModel, design: ForceDesign, frames: int
+    ) -> ForceDesign:
+        """:meth:`refine` of plans whose every frame is nominally feasible."""
         s = self.contexts[0].settings
         geometry = self.contexts[0].model.motion_geometry(analysis.q)
         models = [(analysis, muscles)] + [
