@@ -5,6 +5,7 @@ spread reproduces the nominal design; bad settings name their field."""
 from __future__ import annotations
 
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 from uncertainty_setup import OFF, PATIENT, small_plan
 
 import rehabplan as rp
+from rehabplan.cli import main
 from rehabplan.designer import design
 from rehabplan.errors import ConfigError, InfeasibleError
 from rehabplan.evaluation.context import Context
@@ -190,3 +192,32 @@ def test_joint_robust_design_keeps_its_scenarios_and_reloads() -> None:
         write_program_outputs(program, Path(folder), figures=False)
         loaded = load_design(folder)
     np.testing.assert_allclose(loaded.designed.f_ext, program.designed.f_ext, atol=1e-9)
+
+
+def test_refine_leaves_nominally_infeasible_plans_alone() -> None:
+    """A batch of a plan the nominal design keeps feasible and one it does not (its force
+    beyond the robot's maximum): the second keeps its nominal design, frame for frame."""
+    model = rp.build_model(PATIENT)
+    settings = _settings(robust={"scenarios": 3, "margin_N": 1.0, "force_design": "joint"})
+    scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
+    assert scenarios is not None
+    good = small_plan()
+    bad = replace(good, force_N=settings.robot.max_force_N + 1.0)
+    nominal_good, nominal_bad = evaluate_plans([good, bad], model, settings)
+    both = evaluate_plans([good, bad], model, settings, refine=scenarios.refiner)
+    assert isinstance(nominal_good, Evaluation) and nominal_good.feasible  # refined
+    assert isinstance(nominal_bad, Evaluation) and not nominal_bad.feasible
+    assert isinstance(both[1], Evaluation)
+    np.testing.assert_array_equal(both[1].f_ext, nominal_bad.f_ext)
+    assert both[1].indices.E == nominal_bad.indices.E
+
+
+def test_cli_design_with_bad_force_design_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    toml = tmp_path / "s.toml"
+    toml.write_text('[robust]\nscenarios = 4\nforce_design = "both"\n', encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["design", "--settings", str(toml), "--out", str(out)]) == 2
+    assert "robust.force_design" in capsys.readouterr().err.replace("\n", "")
+    assert not out.exists()
