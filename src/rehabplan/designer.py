@@ -35,7 +35,7 @@ from rehabplan.design_evidence import CONVERGED_GAIN, convergence, search_eviden
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError
 from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.conventional import evaluate_conventional
-from rehabplan.evaluation.plans import evaluate_plans
+from rehabplan.evaluation.plans import Refiner, evaluate_plans
 from rehabplan.evaluation.records import Evaluation, Rejection
 from rehabplan.exercise.plan import Plan, PlanSpace, plan_space
 from rehabplan.model.leg import LegModel, build_model
@@ -164,7 +164,11 @@ class DesignProblem:
     def evaluate(self, x: np.ndarray) -> Evaluated:
         """Fitness E (to maximise) and violation (0 = feasible) of each plan."""
         results = evaluate_plans(
-            self.space.plans(x), self.model, self.settings, context=self.context
+            self.space.plans(x),
+            self.model,
+            self.settings,
+            context=self.context,
+            refine=self.refiner,
         )
         fitness = np.array([r.indices.E if isinstance(r, Evaluation) else 0.0 for r in results])
         violation = np.array([r.violation for r in results]) + self._robust(results)
@@ -177,12 +181,18 @@ class DesignProblem:
                 self.model,
                 self.dense_settings,
                 context=self.dense_context,
+                refine=self.refiner,
             )
             fitness[rows] = [r.indices.E if isinstance(r, Evaluation) else 0.0 for r in dense]
             violation[rows] = np.array([r.violation for r in dense]) + self._robust(dense)
             ok = violation[rows] == 0.0
             self.finalists.offer(x[rows[ok]], fitness[rows[ok]], coarse[ok])
         return Evaluated(fitness=fitness, violation=violation)
+
+    @property
+    def refiner(self) -> Refiner | None:
+        """The robust scenarios' joint force design, if ``[robust] force_design = "joint"``."""
+        return None if self.robust is None else self.robust.refiner
 
     def _robust(self, results: list[Evaluation | Rejection]) -> np.ndarray:
         """Robust violation of each result (zeros without ``[robust]`` scenarios)."""
@@ -239,7 +249,7 @@ class MarginDesignProblem:
     def _results(self, x: np.ndarray) -> tuple[list[Evaluation | Rejection], np.ndarray]:
         p = self.problem
         results = evaluate_plans(
-            p.space.plans(self.in_box(x)), p.model, p.settings, context=p.context
+            p.space.plans(self.in_box(x)), p.model, p.settings, context=p.context, refine=p.refiner
         )
         return results, p._robust(results)
 
@@ -324,7 +334,9 @@ def _densely_feasible(
         finalists, coarse = problem.finalists.x, problem.finalists.coarse_fitness
     else:
         finalists, coarse = np.asarray(result.x)[None, :], [result.fitness]
-    evaluations = evaluate_plans(problem.space.plans(finalists), model, settings)
+    evaluations = evaluate_plans(
+        problem.space.plans(finalists), model, settings, refine=problem.refiner
+    )
     robust_ok = problem._robust(evaluations) == 0.0
     feasible = [
         e
@@ -451,7 +463,11 @@ def _restart(
     plan is feasible."""
     scanned = force_scan(dense.space, x, settings.cmaes.force_scan)
     results = evaluate_plans(
-        dense.space.plans(scanned), dense.model, dense.settings, context=dense.context
+        dense.space.plans(scanned),
+        dense.model,
+        dense.settings,
+        context=dense.context,
+        refine=dense.refiner,
     )
     violation = np.array([r.violation for r in results]) + dense._robust(results)
     feasible = [
@@ -584,7 +600,12 @@ def _first_passing(
     refused: list[dict[str, object]] = []
     if not stages:
         return unpolished[0], unpolished[1], _kept(unpolished[0], None, [])
-    exact = evaluate_plans(space.plans(np.array([x for _, x, _ in stages])), model, settings)
+    exact = evaluate_plans(
+        space.plans(np.array([x for _, x, _ in stages])),
+        model,
+        settings,
+        refine=None if robust is None else robust.refiner,
+    )
     robust_ok = np.ones(len(stages), bool) if robust is None else robust.violation(exact) == 0.0
     uncertified: tuple[Evaluation, Certificate, str] | None = None
     for (name, _, fitness), evaluation, ok in zip(stages, exact, robust_ok, strict=True):
