@@ -206,6 +206,8 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
             "initial_samples": 30,
             "polish_max_evaluations": 40,
             "polish_ridge_max_evaluations": 40,
+            "force_restarts": 2,
+            "force_scan": [4, 8, 5],  # coarse: what is asserted holds for any scan
         },
         "exercise": {"samples_per_cycle": 64, "search_samples_per_cycle": 32},
         "search": QUICK["search"],
@@ -230,7 +232,7 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert polish["kept"] or search["rate_certificate"]["passed"]
     assert polish["kept"] == (polish["kept_stage"] is not None)
     assert polish["method"].startswith("compass+cobyqa+compass") and polish["evaluations"] > 0
-    assert 1 <= len(polish["restarts"]) <= 4  # cmaes.force_restarts
+    assert 1 <= len(polish["restarts"]) <= 2  # cmaes.force_restarts
     verdict = search["convergence"]
     assert verdict["restart_gain"] == polish["restarts"][-1]["gain"]
     assert verdict["converged"] == (
