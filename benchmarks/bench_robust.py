@@ -95,7 +95,6 @@ def _diagnose(program, settings) -> list[str]:
         1e-3 * np.eye(3)[0],
     ]
     starts += [DIAGNOSIS_STARTS_N * d for d in np.vstack([np.eye(3), -np.eye(3)])]
-    geometry = scenarios.contexts[0].model.motion_geometry(e.q)
     counts = dict.fromkeys(("kept", "own force", "no force found", "unbalanced"), 0)
     lines = [
         "| scenario | peak shear, program's force (N) | unbalanced frames | "
@@ -103,24 +102,16 @@ def _diagnose(program, settings) -> list[str]:
         "|---:|---:|---:|---:|---:|---|",
     ]
     n = e.q.shape[0]
-    for k, c in enumerate(scenarios.contexts):
-        a = c.model.analyse(
-            e.q,
-            e.qd,
-            e.qdd,
-            coriolis=s.exercise.coriolis,
-            axis=s.knee.compression_axis,
-            geometry=geometry,
-        )
-        m = solve_muscles(a, c.muscles, e.f_ext, trajectory=True)
+    for k, (a, muscles) in enumerate(scenarios.analyses(e.q, e.qd, e.qdd)):
+        m = solve_muscles(a, muscles, e.f_ext, trajectory=True)
         shear = a.knee_load(m.forces, e.f_ext).shear_magnitude_N
         unbalanced = int(np.sum(np.linalg.norm(m.residual_torque, axis=1) > 1e-6))
-        free = solve_muscles(a, c.muscles, np.zeros((n, 3)), trajectory=True)
+        free = solve_muscles(a, muscles, np.zeros((n, 3)), trajectory=True)
         unbalanced_free = int(np.sum(np.linalg.norm(free.residual_torque, axis=1) > 1e-6))
         ok = np.zeros(n, dtype=bool)
         for start in starts:
             ok |= design_force(
-                a, c.muscles, np.broadcast_to(start, (n, 3)), limit, max_force_N=s.robot.max_force_N
+                a, muscles, np.broadcast_to(start, (n, 3)), limit, max_force_N=s.robot.max_force_N
             ).feasible
         if unbalanced == 0 and shear.max() <= limit:
             verdict = "kept"

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_robust import QUICK, _settings
 from uncertainty_setup import OFF, PATIENT, small_plan
 
 import rehabplan as rp
@@ -25,17 +26,6 @@ from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.robot.robust_force_design import design_force_jointly, frame_step
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.uncertainty.robust import Scenarios
-
-QUICK = {
-    "ga": {"population_size": 16, "max_generations": 4},
-    "exercise": {"samples_per_cycle": 32, "search_samples_per_cycle": 32},
-    "search": {"period_s": [6.0, 10.0], "force_N": [0.0, 20.0]},
-}
-"""The quick search of tests/test_design.py."""
-
-
-def _settings(**sections: dict) -> Settings:
-    return settings_from_dict({"exercise": {"samples_per_cycle": 40}, **sections})
 
 
 def _evaluate(settings: Settings, scenarios: Scenarios | None) -> Evaluation:
@@ -115,20 +105,9 @@ def test_joint_design_keeps_every_required_scenario_where_feasible(quantile: flo
         coriolis=s.exercise.coriolis,
         axis=s.knee.compression_axis,
     )
-    geometry = model.motion_geometry(nominal.q)
-    models = [(analysis, context.muscles)] + [
-        (
-            c.model.analyse(
-                nominal.q,
-                nominal.qd,
-                nominal.qdd,
-                coriolis=s.exercise.coriolis,
-                axis=s.knee.compression_axis,
-                geometry=geometry,
-            ),
-            c.muscles,
-        )
-        for c in scenarios.contexts
+    models = [
+        (analysis, context.muscles),
+        *scenarios.analyses(nominal.q, nominal.qd, nominal.qdd),
     ]
     limit = s.limits.knee_shear_N
     targets = np.array([scenarios.nominal_target_N] + [limit - 1.0] * 4)

@@ -19,7 +19,7 @@ nominal constraints first.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -129,6 +129,25 @@ class Scenarios:
             settings.robot.max_exact_steps,
         )
 
+    def analyses(
+        self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
+    ) -> Iterator[tuple[MotionAnalysis, MuscleModel]]:
+        """Each scenario's analysis of the motion (joint angles, rates and accelerations (T, 7),
+        rad, rad/s, rad/s²) with its muscles, one at a time; the scenarios share the motion
+        geometry (the sampler keeps the segment lengths)."""
+        s = self.contexts[0].settings
+        geometry = self.contexts[0].model.motion_geometry(q)
+        for c in self.contexts:
+            analysis = c.model.analyse(
+                q,
+                qd,
+                qdd,
+                coriolis=s.exercise.coriolis,
+                axis=s.knee.compression_axis,
+                geometry=geometry,
+            )
+            yield analysis, c.muscles
+
     @property
     def refiner(self) -> Refiner | None:
         """:meth:`refine` with ``[robust] force_design = "joint"``, else ``None`` (the force is
@@ -157,22 +176,7 @@ class Scenarios:
         self, analysis: MotionAnalysis, muscles: MuscleModel, design: ForceDesign, frames: int
     ) -> ForceDesign:
         """:meth:`refine` of plans whose every frame is nominally feasible."""
-        s = self.contexts[0].settings
-        geometry = self.contexts[0].model.motion_geometry(analysis.q)
-        models = [(analysis, muscles)] + [
-            (
-                c.model.analyse(
-                    analysis.q,
-                    analysis.qd,
-                    analysis.qdd,
-                    coriolis=s.exercise.coriolis,
-                    axis=s.knee.compression_axis,
-                    geometry=geometry,
-                ),
-                c.muscles,
-            )
-            for c in self.contexts
-        ]
+        models = [(analysis, muscles), *self.analyses(analysis.q, analysis.qd, analysis.qdd)]
         targets = np.array(
             [self.nominal_target_N] + [self.shear_limit_N - self.margin_N] * len(self.contexts)
         )
@@ -232,20 +236,10 @@ class Scenarios:
         ends = np.cumsum(sizes)[:-1]
         q, qd, qdd = (np.vstack([getattr(e, a) for e in evaluations]) for a in ("q", "qd", "qdd"))
         f_ext = np.vstack([e.f_ext for e in evaluations])
-        geometry = self.contexts[0].model.motion_geometry(q)
         k, p = len(self.contexts), len(evaluations)
         shear, residual, reserve = np.zeros((3, p, k))
-        for j, context in enumerate(self.contexts):
-            s = context.settings
-            analysis = context.model.analyse(
-                q,
-                qd,
-                qdd,
-                coriolis=s.exercise.coriolis,
-                axis=s.knee.compression_axis,
-                geometry=geometry,
-            )
-            muscles = solve_muscles(analysis, context.muscles, f_ext, trajectory=True)
+        for j, (analysis, model) in enumerate(self.analyses(q, qd, qdd)):
+            muscles = solve_muscles(analysis, model, f_ext, trajectory=True)
             frames = analysis.knee_load(muscles.forces, f_ext).shear_magnitude_N
             unbalanced = np.linalg.norm(muscles.residual_torque, axis=1)
             unbalanced[unbalanced <= BALANCE_TOLERANCE_N_M] = 0.0
