@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear, minimize
 
@@ -430,10 +430,14 @@ def test_permuting_actuators_permutes_forces(seed: int, data: st.DataObject) -> 
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), factor=st.floats(0.01, 100.0))
+# the Newton passes stalled on the base frame and the last resort's SLSQP point lost its
+# multipliers: the frame came back "infeasible" with non-optimal forces
+@example(seed=589, factor=3.0)
 def test_scaling_torque_scales_forces_when_bounds_inactive(seed: int, factor: float) -> None:
     arms, torques, pcsa, f_min, f_max = small_problem(seed)
     base = distribute_forces(arms, torques, pcsa, f_min, f_max)
     scaled = distribute_forces(arms, factor * torques, pcsa, f_min, f_max)
+    assert base.feasible.all() and scaled.feasible.all()
     assert not (base.forces >= f_max).any()
     # forces of actuators that supply little torque are only as exact as the torque tolerance
     # allows (about 1e-9 of the largest force)
@@ -479,7 +483,9 @@ def test_frames_left_unconverged_go_to_the_verified_last_resort(
     arms, torques, pcsa, f_min, f_max, _ = leg_problems(3, seed=2, grouped=False)
     reference = distribute_forces(arms, torques, pcsa, f_min, f_max)
     monkeypatch.setattr(passes, "solve_hard", _nothing_done)
-    monkeypatch.setattr(last_resort, "TOLERANCES", dataclasses.replace(TOLERANCES, polish_iter=0))
+    monkeypatch.setattr(
+        last_resort, "TOLERANCES", dataclasses.replace(TOLERANCES, last_resort_iter=0)
+    )
     result = distribute_forces(arms, torques, pcsa, f_min, f_max, max_iter=1)
     assert result.feasible.all()
     np.testing.assert_allclose(result.objective, reference.objective, rtol=1e-6)
@@ -498,7 +504,9 @@ def test_unverified_last_resort_returns_the_least_squares_point(
         raise ValueError("broken on purpose")
 
     monkeypatch.setattr(passes, "solve_hard", _nothing_done)
-    monkeypatch.setattr(last_resort, "TOLERANCES", dataclasses.replace(TOLERANCES, polish_iter=0))
+    monkeypatch.setattr(
+        last_resort, "TOLERANCES", dataclasses.replace(TOLERANCES, last_resort_iter=0)
+    )
     monkeypatch.setattr(last_resort, "minimize", broken)
     result = distribute_forces(arms, torques, pcsa, f_min, f_max, max_iter=1)
     assert not result.feasible.any()

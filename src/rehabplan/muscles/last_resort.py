@@ -68,7 +68,11 @@ def _kkt_polish(
         lower,
         np.where(a >= upper - TOLERANCES.snap, upper, a),
     )
+    inside = (a > lower) & (a < upper)
     lam = np.zeros(gen.shape[0])
+    if inside.any():  # the multipliers of the point as it is, should no step stay in bounds
+        marginal = (const + a * (lin + a * quad))[inside]
+        lam = np.linalg.lstsq(gen[:, inside].T, marginal, rcond=None)[0]
     for _ in range(3):
         inside = (a > lower) & (a < upper)
         if not inside.any():
@@ -97,7 +101,9 @@ def last_resort(frame: Problem, tol: float) -> tuple[FloatArray, FloatArray, boo
     gradient, ``ftol`` 1e-15) subject to the torque balance written in an orthonormal basis of
     the free groups' torque space (full rank even on a face of the reachable set), started at the
     least-squares point.  Multipliers follow by least squares on the groups strictly inside
-    their bounds, and the dual Newton iteration polishes the point from them.  A result is
+    their bounds (also where the KKT refinement's step would leave the bounds), and the dual
+    Newton iteration polishes the point from them for up to ``TOLERANCES.last_resort_iter``
+    iterations.  A result is
     accepted only when verified: the polished point when it converges; otherwise the SLSQP point
     when its residual is below ``TOLERANCES.last_resort_residual`` and its KKT violation below
     ``TOLERANCES.last_resort_kkt``.  If neither verifies, the least-squares point (minimal residual) is
@@ -187,7 +193,7 @@ def last_resort(frame: Problem, tol: float) -> tuple[FloatArray, FloatArray, boo
             np.where(free, upper, a),
             a,
         )
-    polished = newton(pinned, lam[None], tol, TOLERANCES.polish_iter)
+    polished = newton(pinned, lam[None], tol, TOLERANCES.last_resort_iter)
     polished_balance = np.abs(wanted - gen @ polished.excitation[0]).max()
     if (
         polished_balance <= max(tol + pinned.rounding[0], TOLERANCES.last_resort_residual)

@@ -67,7 +67,11 @@ class SolverTolerances:
     stage_iter : int
         Newton iterations per continuation stage.
     polish_iter : int
-        Newton iterations polishing a continuation (or last-resort) result.
+        Newton iterations polishing a continuation result.
+    last_resort_iter : int
+        Newton iterations (no stall test) polishing the last resort's point; the ascent
+        converges from any start, but slowly where many groups switch on from zero force, and
+        the last resort is rare.
     face_iter : int
         Newton iterations on the face of the reachable set of an unreachable torque.
     cold_penalties, warm_penalties : tuple of float
@@ -117,6 +121,7 @@ class SolverTolerances:
     penalty_tol: float = 1e-9
     stage_iter: int = 20
     polish_iter: int = 10
+    last_resort_iter: int = 200
     face_iter: int = 20
     cold_penalties: tuple[float, ...] = (1e-5, 1e-9, 1e-10)
     warm_penalties: tuple[float, ...] = (1e-9, 1e-10)
