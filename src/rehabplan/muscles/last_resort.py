@@ -69,10 +69,10 @@ def _kkt_polish(
         np.where(a >= upper - TOLERANCES.snap, upper, a),
     )
     inside = (a > lower) & (a < upper)
-    lam = np.zeros(gen.shape[0])
+    lam: FloatArray = np.zeros(gen.shape[0])
     if inside.any():  # the multipliers of the point as it is, should no step stay in bounds
         marginal = (const + a * (lin + a * quad))[inside]
-        lam = np.linalg.lstsq(gen[:, inside].T, marginal, rcond=None)[0]
+        lam = np.asarray(np.linalg.lstsq(gen[:, inside].T, marginal, rcond=None)[0], float)
     for _ in range(3):
         inside = (a > lower) & (a < upper)
         if not inside.any():
