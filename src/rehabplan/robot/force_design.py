@@ -178,11 +178,12 @@ def design_force(
                 target,
             )
         trial = force[active] + step
-        # a frame's first step, its largest, starts the solve cold (NaN): the multipliers at
-        # F_ext,0 are a worse start than the solver's own (measured: 10.0 against 9.0 Newton
-        # iterations per frame); later, smaller steps start from the last accepted solution
-        first = (iterations[active] == 0)[:, None]
-        start = np.where(first, np.nan, dist.multipliers[active])
+        # a step starts the solve from the last accepted solution's multipliers, but cold (NaN)
+        # where the muscles could not balance there (the multipliers of a proof of
+        # infeasibility); on a search batch's first steps 8.2 against 9.2 Newton iterations
+        # per frame cold, the same solutions
+        cold = (~dist.feasible[active])[:, None]
+        start = np.where(cold, np.nan, dist.multipliers[active])
         trial_dist = solve_muscles(sub, muscles, trial, start=start)
         trial_knee = sub.knee_load(trial_dist.forces, trial)
         # accept a step only if it removes at least a tenth of the excess
