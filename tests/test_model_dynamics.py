@@ -9,6 +9,8 @@ import pytest
 from conftest import random_states
 
 import rehabplan as rp
+from rehabplan.model.dynamics import generalised_inertial_forces, inverse_dynamics
+from rehabplan.model.kinematics import body_motion
 from rehabplan.model.schema import load_model_data
 
 
@@ -110,6 +112,22 @@ def test_power_balance_along_a_motion(standard_model: rp.LegModel) -> None:
     de_dt = (e_plus - e_minus) / (2 * h)
     power = np.einsum("ni,ni->n", tau, qd)
     np.testing.assert_allclose(power, de_dt, atol=1e-5 * np.abs(power).max())
+
+
+@pytest.mark.parametrize("coriolis", [True, False])
+def test_compiled_inverse_dynamics_is_the_numpy_composition(
+    standard_model: rp.LegModel, coriolis: bool
+) -> None:
+    # the compiled per-frame sum against the vectorised kinematics it replaces (body motion,
+    # centre-of-mass Jacobians, world inertias), on random states of every DOF
+    q, qd, qdd = random_states(standard_model, 200, seed=11)
+    pose = standard_model.pose(q)
+    inertia = standard_model.scaled.inertia
+    gravity = standard_model.gravity
+    compiled = inverse_dynamics(pose, qd, qdd, inertia, gravity, coriolis=coriolis)
+    motion = body_motion(pose, qd if coriolis else np.zeros_like(qd), qdd)
+    reference = generalised_inertial_forces(pose, motion, inertia, gravity, gyroscopic=coriolis)
+    np.testing.assert_allclose(compiled, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
 
 
 def test_mass_matrix_symmetric_positive_and_simplified_dynamics(
