@@ -116,7 +116,7 @@ def evaluate_plans(
         results[ok[j]] = Rejection(sub[j], "torque capacity", known, _violation(known))
     if kept.size:
         rows = (kept[:, None] * n + np.arange(n)).ravel()
-        part = analysis.take(rows)
+        part = analysis if kept.size == p else analysis.take(rows)
         design = design_force(
             part,
             context.muscles,

@@ -34,6 +34,7 @@ from dataclasses import dataclass, fields
 from enum import IntEnum
 
 import numpy as np
+from numba import njit
 
 from rehabplan.errors import ConfigError
 from rehabplan.model.analysis import KneeLoad, MotionAnalysis
@@ -246,28 +247,135 @@ def shear_jacobian(
     n, n_dof, m = analysis.moment_arms.shape
     arms, f_min, f_max, pcsa, groups = muscles.problem(analysis)
     index = np.arange(arms.shape[2]) if groups is None else np.asarray(groups)
-    indicator = (index[:, None] == np.arange(int(index.max()) + 1)[None, :]).astype(float)
-    span = f_max - f_min
-    a = solution.excitation
-    b = (arms * span[:, None, :]) @ indicator  # (n, 7, G)
-    curvature = (6.0 * span**2 * (f_min + span * a[:, index]) / pcsa**3) @ indicator
-    free = (a > 0.0) & (a < 1.0) & (curvature > 0.0)
-    weight = np.where(free, 1.0 / np.where(free, curvature, 1.0), 0.0)
-    reduced = (b * weight[:, None, :]) @ b.transpose(0, 2, 1)
-    trace = np.trace(reduced, axis1=1, axis2=2)
-    reduced += (SENSITIVITY_REGULARISATION * np.maximum(trace, 1e-300))[:, None, None] * np.eye(
-        n_dof
+    return _shear_jacobian_kernel(
+        np.ascontiguousarray(arms, dtype=float),
+        np.ascontiguousarray(f_min, dtype=float),
+        np.ascontiguousarray(f_max, dtype=float),
+        np.ascontiguousarray(pcsa, dtype=float),
+        np.ascontiguousarray(index, dtype=np.intp),
+        np.ascontiguousarray(solution.excitation, dtype=float),
+        np.ascontiguousarray(analysis.foot_jacobian, dtype=float),
+        np.ascontiguousarray(analysis.mirror, dtype=float),
+        np.ascontiguousarray(analysis.knee_pull, dtype=float),
+        np.ascontiguousarray(analysis.tibia_rotation, dtype=float),
+        np.ascontiguousarray(analysis.compression_axis, dtype=float),
+        m,
+        SENSITIVITY_REGULARISATION,
     )
-    d_tau = -analysis.foot_jacobian.transpose(0, 2, 1) * analysis.mirror  # (n, 7, 3)
-    d_lam = np.linalg.solve(reduced, d_tau)
-    d_a = weight[:, :, None] * (b.transpose(0, 2, 1) @ d_lam)  # (n, G, 3)
-    d_forces = span[:, :m, None] * d_a[:, index[:m], :]  # (n, m, 3)
-    d_reaction = -np.diag(analysis.mirror)[None] - analysis.knee_pull.transpose(0, 2, 1) @ d_forces
-    rotation_t = analysis.tibia_rotation.transpose(0, 2, 1)
-    d_tibia = rotation_t @ d_reaction
-    axis = analysis.compression_axis
-    d_shear = d_tibia - axis[None, :, None] * (axis @ d_tibia)[:, None, :]
-    return analysis.mirror[None, :, None] * (analysis.tibia_rotation @ d_shear)
+
+
+@njit(cache=True, nogil=True)
+def _shear_jacobian_kernel(
+    arms: np.ndarray,
+    f_min: np.ndarray,
+    f_max: np.ndarray,
+    pcsa: np.ndarray,
+    index: np.ndarray,
+    excitation: np.ndarray,
+    foot_jacobian: np.ndarray,
+    mirror: np.ndarray,
+    knee_pull: np.ndarray,
+    tibia_rotation: np.ndarray,
+    axis: np.ndarray,
+    m: int,
+    regularisation: float,
+) -> np.ndarray:
+    """:func:`shear_jacobian` frame by frame, compiled: (N, 3, 3).
+
+    ``arms`` (N, 7, A), ``f_min``, ``f_max`` (N, A), ``pcsa`` (A,) and ``index`` (A,) the
+    group of each actuator are the problem with the reserves (the first ``m`` actuators the
+    muscles); ``excitation`` (N, G) the solution's; the rest the
+    :class:`~rehabplan.model.analysis.MotionAnalysis` fields of the same names.
+    """
+    n, n_dof, n_act = arms.shape
+    n_groups = excitation.shape[1]
+    out = np.empty((n, 3, 3))
+    b = np.empty((n_dof, n_groups))
+    curvature = np.empty(n_groups)
+    weight = np.empty(n_groups)
+    reduced = np.empty((n_dof, n_dof))
+    d_tau = np.empty((n_dof, 3))
+    d_a = np.empty((n_groups, 3))
+    d_reaction = np.empty((3, 3))
+    d_tibia = np.empty((3, 3))
+    for f in range(n):
+        b[:] = 0.0
+        curvature[:] = 0.0
+        for k in range(n_act):
+            g = index[k]
+            span = f_max[f, k] - f_min[f, k]
+            for d in range(n_dof):
+                b[d, g] += arms[f, d, k] * span
+            curvature[g] += 6.0 * span**2 * (f_min[f, k] + span * excitation[f, g]) / pcsa[k] ** 3
+        for g in range(n_groups):
+            a = excitation[f, g]
+            free = a > 0.0 and a < 1.0 and curvature[g] > 0.0
+            weight[g] = 1.0 / curvature[g] if free else 0.0
+        trace = 0.0
+        for i in range(n_dof):
+            for j in range(i + 1):
+                total = 0.0
+                for g in range(n_groups):
+                    total += b[i, g] * weight[g] * b[j, g]
+                reduced[i, j] = total
+            trace += reduced[i, i]
+        shift = regularisation * max(trace, 1e-300)
+        for i in range(n_dof):
+            reduced[i, i] += shift
+            for c in range(3):
+                d_tau[i, c] = -foot_jacobian[f, c, i] * mirror[c]
+        # d_lam = reduced^-1 d_tau by Cholesky (reduced is symmetric positive definite)
+        for j in range(n_dof):
+            total = reduced[j, j]
+            for k in range(j):
+                total -= reduced[j, k] ** 2
+            reduced[j, j] = np.sqrt(total)
+            for i in range(j + 1, n_dof):
+                total = reduced[i, j]
+                for k in range(j):
+                    total -= reduced[i, k] * reduced[j, k]
+                reduced[i, j] = total / reduced[j, j]
+        d_lam = d_tau
+        for c in range(3):
+            for i in range(n_dof):
+                total = d_lam[i, c]
+                for k in range(i):
+                    total -= reduced[i, k] * d_lam[k, c]
+                d_lam[i, c] = total / reduced[i, i]
+            for i in range(n_dof - 1, -1, -1):
+                total = d_lam[i, c]
+                for k in range(i + 1, n_dof):
+                    total -= reduced[k, i] * d_lam[k, c]
+                d_lam[i, c] = total / reduced[i, i]
+        for g in range(n_groups):
+            for c in range(3):
+                total = 0.0
+                for d in range(n_dof):
+                    total += b[d, g] * d_lam[d, c]
+                d_a[g, c] = weight[g] * total
+        for i in range(3):
+            for c in range(3):
+                total = -mirror[i] if i == c else 0.0
+                for k in range(m):
+                    total -= knee_pull[f, k, i] * (f_max[f, k] - f_min[f, k]) * d_a[index[k], c]
+                d_reaction[i, c] = total
+        for i in range(3):
+            for c in range(3):
+                total = 0.0
+                for k in range(3):
+                    total += tibia_rotation[f, k, i] * d_reaction[k, c]
+                d_tibia[i, c] = total
+        for c in range(3):
+            along = axis[0] * d_tibia[0, c] + axis[1] * d_tibia[1, c] + axis[2] * d_tibia[2, c]
+            for i in range(3):
+                d_tibia[i, c] -= axis[i] * along
+        for i in range(3):
+            for c in range(3):
+                total = 0.0
+                for k in range(3):
+                    total += tibia_rotation[f, i, k] * d_tibia[k, c]
+                out[f, i, c] = mirror[i] * total
+    return out
 
 
 def _newton_step(
