@@ -243,8 +243,9 @@ def shear_jacobian(
     ``(B_F W B_F^T) dlam = dtau``, ``W`` the inverse cost curvatures ``1 / phi_g''(a_g)``; the
     torques respond to the force as ``dtau/dF = -J^T`` (foot Jacobian).  Exact where the active
     set does not change (no group at the edge of switching), and free of probe solves.
+    Computed frame by frame in a compiled kernel (:func:`_shear_jacobian_kernel`).
     """
-    n, n_dof, m = analysis.moment_arms.shape
+    m = analysis.moment_arms.shape[2]
     arms, f_min, f_max, pcsa, groups = muscles.problem(analysis)
     index = np.arange(arms.shape[2]) if groups is None else np.asarray(groups)
     return _shear_jacobian_kernel(
