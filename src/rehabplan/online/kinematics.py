@@ -4,8 +4,10 @@
 input, which costs hundreds of microseconds for one frame.  :class:`FootKinematics` evaluates the
 same chain (``R_femur = Rz(q0) Rx(q1) Ry(q2)``, knee ``Rz(-q3)`` with the moving centre
 ``t(theta)``, ``theta = -q3``, ankle ``Rz(q4) Rx(q5) Ry(q6)``; see
-:mod:`rehabplan.model.kinematics`) for one frame on 3×3 arrays, reading the knee splines'
-piecewise-cubic coefficients directly.  The tests check it against the model to rounding.
+:mod:`rehabplan.model.kinematics`) for one frame, reading the knee splines' piecewise-cubic
+coefficients directly, in kernels compiled with Numba (:func:`foot_frame`, and the whole
+Gauss–Newton loop of the inverse kinematics, :func:`solve_pose`): one frame costs about a
+microsecond.  The tests check it against the model to rounding.
 
 Work is done in the right-leg frame; for a left leg, pelvis-frame positions are mirrored
 (z negated) at the interface, as in the model.
@@ -13,112 +15,186 @@ Work is done in the right-leg frame; for a left leg, pelvis-frame positions are 
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
 from rehabplan.config import Side
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
+from rehabplan.muscles.kernel_step import cholesky_solve, compiled
 
 FOOT_BODY = 2
 """Index of the foot in :attr:`rehabplan.model.kinematics.Pose.rot`."""
-FRAME_CACHE = 4
-"""Frames :meth:`FootKinematics.frame` keeps (the newest, by their joint angles)."""
+FRAME_ROWS = 21
+"""Rows of the (21, 3) frame buffer of :func:`foot_frame`: the contact point; the Jacobian's
+7 columns; the foot rotation's 3 columns; the 7 joint axes; the tibia rotation's 3 columns."""
+HIP, ANKLE, CONTACT, KNEE_Z = slice(0, 3), slice(3, 6), slice(6, 9), 9
+"""The parts of :attr:`FootKinematics.geometry` (10,): hip centre, ankle centre in the tibia
+frame, robot contact point in the foot frame (m), knee centre's z (m)."""
 
 
-Vec = tuple[float, float, float]
-Rot = tuple[Vec, Vec, Vec]
-"""A rotation matrix as its three columns."""
+@compiled
+def _spline(breaks, coeffs, x):
+    """Value and slope at ``x`` of a piecewise cubic (scipy ``CubicSpline`` breakpoints (n+1,)
+    and coefficients (4, n), highest power first), extrapolated with its end pieces."""
+    i = min(max(np.searchsorted(breaks, x, side="right") - 1, 0), coeffs.shape[1] - 1)
+    c3, c2, c1, c0 = coeffs[0, i], coeffs[1, i], coeffs[2, i], coeffs[3, i]
+    d = x - breaks[i]
+    return ((c3 * d + c2) * d + c1) * d + c0, (3.0 * c3 * d + 2.0 * c2) * d + c1
 
 
-def _vec(values: np.ndarray) -> Vec:
-    """A 3-vector of floats from a (3,) array; a wrong length is a ``ValueError``."""
-    x, y, z = (float(v) for v in values)
-    return (x, y, z)
-
-
-def _lin(a: Vec, wa: float, b: Vec, wb: float) -> Vec:
-    return (wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2])
-
-
-def _times_rz(r: Rot, angle: float) -> Rot:
-    """``r @ Rz(angle)`` (``r`` itself for a zero angle: the held DOFs mostly rest at 0)."""
+@compiled
+def _turn(r, angle, first, second, out):
+    """``out`` = ``r`` (rows: a rotation's columns) times the elementary rotation by ``angle``
+    that mixes columns ``first`` and ``second`` (z: 0, 1; x: 1, 2; y: 2, 0); ``r`` itself for a
+    zero angle (the held DOFs mostly rest at 0)."""
+    out[:] = r
     if angle == 0.0:
-        return r
+        return
     c, s = math.cos(angle), math.sin(angle)
-    return (_lin(r[0], c, r[1], s), _lin(r[0], -s, r[1], c), r[2])
+    for k in range(3):
+        a, b = r[first, k], r[second, k]
+        out[first, k] = c * a + s * b
+        out[second, k] = -s * a + c * b
 
 
-def _times_rx(r: Rot, angle: float) -> Rot:
-    """``r @ Rx(angle)`` (``r`` itself for a zero angle: the held DOFs mostly rest at 0)."""
-    if angle == 0.0:
-        return r
-    c, s = math.cos(angle), math.sin(angle)
-    return (r[0], _lin(r[1], c, r[2], s), _lin(r[1], -s, r[2], c))
+@compiled
+def _apply(r, x, y, z, out):
+    """``out`` += ``r`` (rows: columns) applied to (x, y, z)."""
+    for k in range(3):
+        out[k] += r[0, k] * x + r[1, k] * y + r[2, k] * z
 
 
-def _times_ry(r: Rot, angle: float) -> Rot:
-    """``r @ Ry(angle)`` (``r`` itself for a zero angle: the held DOFs mostly rest at 0)."""
-    if angle == 0.0:
-        return r
-    c, s = math.cos(angle), math.sin(angle)
-    return (_lin(r[0], c, r[2], -s), r[1], _lin(r[0], s, r[2], c))
+@compiled
+def foot_frame(q, geometry, knee_x_breaks, knee_x, knee_y_breaks, knee_y, out):
+    """The foot of one frame, right-leg frame, into ``out`` (:data:`FRAME_ROWS`, 3).
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        (7,) joint angles (rad).
+    geometry : numpy.ndarray
+        (10,) :attr:`FootKinematics.geometry` (m).
+    knee_x_breaks, knee_x, knee_y_breaks, knee_y : numpy.ndarray
+        The knee centre's x and y splines in the knee angle: breakpoints (rad), coefficients (m).
+    out : numpy.ndarray
+        (21, 3) out: the rows of :data:`FRAME_ROWS` (m, m/rad, rad/rad).
+    """
+    rot = np.zeros((7, 3, 3))  # Rz(q0), ·Rx(q1), femur, tibia, ·Rz(q4), ·Rx(q5), foot
+    eye = np.eye(3)
+    _turn(eye, q[0], 0, 1, rot[0])
+    _turn(rot[0], q[1], 1, 2, rot[1])
+    _turn(rot[1], q[2], 2, 0, rot[2])
+    _turn(rot[2], -q[3], 0, 1, rot[3])
+    _turn(rot[3], q[4], 0, 1, rot[4])
+    _turn(rot[4], q[5], 1, 2, rot[5])
+    _turn(rot[5], q[6], 2, 0, rot[6])
+    tx, dtx = _spline(knee_x_breaks, knee_x, -q[3])
+    ty, dty = _spline(knee_y_breaks, knee_y, -q[3])
+    hip = geometry[0:3]
+    o_tibia = np.zeros(3)
+    _apply(rot[2], tx, ty, geometry[KNEE_Z], o_tibia)
+    o_tibia += hip
+    o_foot = np.zeros(3)
+    _apply(rot[3], geometry[3], geometry[4], geometry[5], o_foot)
+    o_foot += o_tibia
+    point = np.zeros(3)
+    _apply(rot[6], geometry[6], geometry[7], geometry[8], point)
+    point += o_foot
+    out[0] = point
+    axes = out[11:18]
+    axes[0] = eye[2]
+    axes[1] = rot[0, 0]
+    axes[2] = rot[1, 1]
+    axes[3] = -rot[2, 2]
+    axes[4] = rot[3, 2]
+    axes[5] = rot[4, 0]
+    axes[6] = rot[5, 1]
+    for j in range(7):
+        c = hip if j < 3 else (o_tibia if j == 3 else o_foot)
+        e = axes[j]
+        x, y, z = point[0] - c[0], point[1] - c[1], point[2] - c[2]
+        out[1 + j, 0] = e[1] * z - e[2] * y
+        out[1 + j, 1] = e[2] * x - e[0] * z
+        out[1 + j, 2] = e[0] * y - e[1] * x
+    shift = np.zeros(3)
+    _apply(rot[2], dtx, dty, 0.0, shift)
+    out[4] -= shift
+    out[8:11] = rot[6]
+    out[18:21] = rot[3]
 
 
-def _apply(r: Rot, v: Vec) -> Vec:
-    """``r @ v``."""
-    a, b, c = r
-    return (
-        a[0] * v[0] + b[0] * v[1] + c[0] * v[2],
-        a[1] * v[0] + b[1] * v[1] + c[1] * v[2],
-        a[2] * v[0] + b[2] * v[1] + c[2] * v[2],
-    )
+@compiled
+def solve_pose(
+    q, dofs, target, target_rot, use_rotation, centre, iterations, damping, rotation_weight,
+    prior, tolerance, geometry, knee_x_breaks, knee_x, knee_y_breaks, knee_y,
+):  # fmt: skip
+    """The damped Gauss–Newton loop of :meth:`FootKinematics.solve`, right-leg frame: ``q``
+    (7,) rad is updated in place on ``dofs``; the residual (m) and the iterations used.
 
-
-def _add(a: Vec, b: Vec) -> Vec:
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-
-
-def _cross_lever(axis: Vec, point: Vec, centre: Vec) -> Vec:
-    """``axis × (point − centre)``."""
-    x, y, z = point[0] - centre[0], point[1] - centre[1], point[2] - centre[2]
-    return (axis[1] * z - axis[2] * y, axis[2] * x - axis[0] * z, axis[0] * y - axis[1] * x)
-
-
-_IDENTITY: Rot = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-
-
-def _cubic_piece(col: np.ndarray) -> tuple[float, float, float, float]:
-    """The four coefficients (highest power first) of one cubic piece."""
-    c3, c2, c1, c0 = (float(v) for v in col)
-    return (c3, c2, c1, c0)
-
-
-@dataclass(frozen=True)
-class _Cubic:
-    """A piecewise cubic (scipy ``CubicSpline`` breakpoints and coefficients), extrapolated
-    with its end pieces as scipy does."""
-
-    breaks: tuple[float, ...]
-    coeffs: tuple[tuple[float, float, float, float], ...]
-
-    @classmethod
-    def from_scipy(cls, spline) -> _Cubic:  # noqa: ANN001 - a scipy.interpolate.CubicSpline
-        return cls(
-            tuple(float(x) for x in spline.x),
-            tuple(_cubic_piece(col) for col in np.asarray(spline.c).T),
-        )
-
-    def value_and_slope(self, x: float) -> tuple[float, float]:
-        """Value and first derivative at ``x``."""
-        i = min(max(bisect.bisect_right(self.breaks, x) - 1, 0), len(self.coeffs) - 1)
-        c3, c2, c1, c0 = self.coeffs[i]
-        d = x - self.breaks[i]
-        return ((c3 * d + c2) * d + c1) * d + c0, (3.0 * c3 * d + 2.0 * c2) * d + c1
+    ``target`` (3,) m and, with ``use_rotation``, ``target_rot`` (3, 3) are the measured pose,
+    ``centre`` (k,) rad the prior's centre, ``damping`` the Levenberg damping plus the prior's
+    weight squared (m²), ``prior`` the prior's weight squared (m²/rad²).
+    """
+    k = dofs.size
+    rows = 6 if use_rotation else 3
+    frame = np.empty((FRAME_ROWS, 3))
+    residual = np.empty(rows)
+    jac = np.empty((rows, k))
+    normal = np.empty((k, k))
+    rhs = np.empty(k)
+    step = np.empty(k)
+    used, residual_m = 0, math.inf
+    for it in range(1, iterations + 1):
+        used = it
+        foot_frame(q, geometry, knee_x_breaks, knee_x, knee_y_breaks, knee_y, frame)
+        for i in range(3):
+            residual[i] = frame[0, i] - target[i]
+            for c in range(k):
+                jac[i, c] = frame[1 + dofs[c], i]
+        if use_rotation:
+            # err = target_rot @ rotation.T; rotation's columns are frame[8:11]
+            err = np.zeros((3, 3))
+            for i in range(3):
+                for j in range(3):
+                    for m in range(3):
+                        err[i, j] += target_rot[i, m] * frame[8 + m, j]
+            residual[3] = -rotation_weight * (0.5 * (err[2, 1] - err[1, 2]))
+            residual[4] = -rotation_weight * (0.5 * (err[0, 2] - err[2, 0]))
+            residual[5] = -rotation_weight * (0.5 * (err[1, 0] - err[0, 1]))
+            for i in range(3):
+                for c in range(k):
+                    jac[3 + i, c] = rotation_weight * frame[11 + dofs[c], i]
+        for a in range(k):
+            value = 0.0
+            for i in range(rows):
+                value += jac[i, a] * residual[i]
+            rhs[a] = -(value + prior * (q[dofs[a]] - centre[a]))
+            for b in range(k):
+                entry = 0.0
+                for i in range(rows):
+                    entry += jac[i, a] * jac[i, b]
+                normal[a, b] = entry + (damping if a == b else 0.0)
+        cholesky_solve(normal, rhs, step)
+        if not np.all(np.isfinite(step)):
+            break
+        largest = 0.0
+        for c in range(k):
+            q[dofs[c]] += step[c]
+            largest = max(largest, abs(step[c]))
+        # position error after the step, to first order (exact at convergence)
+        squares = 0.0
+        for i in range(3):
+            moved = residual[i]
+            for c in range(k):
+                moved += jac[i, c] * step[c]
+            squares += moved * moved
+        residual_m = math.sqrt(squares)
+        if largest < tolerance:
+            break
+    return residual_m, used
 
 
 @dataclass(frozen=True)
@@ -172,62 +248,40 @@ class FootKinematics:
     ----------
     model : LegModel
         The scaled leg; its geometry and robot contact point are read once.
+
+    Attributes
+    ----------
+    geometry : numpy.ndarray
+        (10,) hip centre, ankle centre in the tibia frame, robot contact point in the foot
+        frame, knee centre's z (m): the parts :data:`HIP`, :data:`ANKLE`, :data:`CONTACT`,
+        :data:`KNEE_Z`.
+    knee : tuple[numpy.ndarray, ...]
+        The knee centre's x and y splines in the knee angle (breakpoints in rad, (4, n)
+        coefficients in m, highest power first), the arguments of :func:`foot_frame`.
     """
 
     def __init__(self, model: LegModel) -> None:
         geometry = model.scaled.geometry
         self.mirror = np.array([1.0, 1.0, -1.0]) if model.patient.side is Side.LEFT else np.ones(3)
-        self._hip: Vec = _vec(geometry.hip_centre)
-        self._ankle: Vec = _vec(geometry.ankle_centre)
-        self._knee_x = _Cubic.from_scipy(geometry.knee.x)
-        self._knee_y = _Cubic.from_scipy(geometry.knee.y)
-        self._knee_z = float(geometry.knee.z)
+        self.geometry = np.zeros(10)
+        self.geometry[HIP] = geometry.hip_centre
+        self.geometry[ANKLE] = geometry.ankle_centre
+        self.geometry[KNEE_Z] = float(geometry.knee.z)
+        self.knee = tuple(
+            np.ascontiguousarray(a, dtype=float)
+            for spline in (geometry.knee.x, geometry.knee.y)
+            for a in (spline.x, spline.c)
+        )
         # the contact point in the foot frame, from the model's public kinematics
         q0 = np.zeros((1, N_DOF))
         pose = model.pose(q0)
         world = model.foot_point(q0)[0] * self.mirror
-        contact = pose.rot[0, FOOT_BODY].T @ (world - pose.origin[0, FOOT_BODY])
-        self._contact: Vec = _vec(contact)
-        self._cache: dict[tuple[float, ...], FootFrame] = {}
+        self.geometry[CONTACT] = pose.rot[0, FOOT_BODY].T @ (world - pose.origin[0, FOOT_BODY])
 
     def frame(self, q: np.ndarray) -> FootFrame:
-        """The foot at joint angles ``q`` (7,) rad, right-leg frame.
-
-        The last :data:`FRAME_CACHE` frames are kept: in the control loop, the frame of a
-        step's estimate is the first linearisation of the next step's inverse kinematics.
-        """
-        values = tuple(float(v) for v in q)
-        cached = self._cache.get(values)
-        if cached is None:
-            cached = self._frame(values)
-            if len(self._cache) >= FRAME_CACHE:
-                del self._cache[next(iter(self._cache))]
-            self._cache[values] = cached
-        return cached
-
-    def _frame(self, values: tuple[float, ...]) -> FootFrame:
-        q0, q1, q2, q3, q4, q5, q6 = values
-        r_hz = _times_rz(_IDENTITY, q0)
-        r_hzx = _times_rx(r_hz, q1)
-        r_femur = _times_ry(r_hzx, q2)
-        r_tibia = _times_rz(r_femur, -q3)
-        r_az = _times_rz(r_tibia, q4)
-        r_azx = _times_rx(r_az, q5)
-        r_foot = _times_ry(r_azx, q6)
-        tx, dtx = self._knee_x.value_and_slope(-q3)
-        ty, dty = self._knee_y.value_and_slope(-q3)
-        o_tibia = _add(self._hip, _apply(r_femur, (tx, ty, self._knee_z)))
-        o_foot = _add(o_tibia, _apply(r_tibia, self._ankle))
-        point = _add(o_foot, _apply(r_foot, self._contact))
-        neg_fz = (-r_femur[2][0], -r_femur[2][1], -r_femur[2][2])
-        axes = ((0.0, 0.0, 1.0), r_hz[0], r_hzx[1], neg_fz, r_tibia[2], r_az[0], r_azx[1])
-        centres = (self._hip, self._hip, self._hip, o_tibia, o_foot, o_foot, o_foot)
-        columns = [_cross_lever(e, point, c) for e, c in zip(axes, centres)]
-        shift = _apply(r_femur, (dtx, dty, 0.0))
-        columns[3] = (columns[3][0] - shift[0], columns[3][1] - shift[1], columns[3][2] - shift[2])
-        # one array for all (rows: point; the Jacobian's, the foot's, the axes', the tibia's
-        # columns), read-only views into it
-        flat = np.array((point, *columns, *r_foot, *axes, *r_tibia))
+        """The foot at joint angles ``q`` (7,) rad, right-leg frame (read-only arrays)."""
+        flat = np.empty((FRAME_ROWS, 3))
+        foot_frame(np.asarray(q, dtype=float), self.geometry, *self.knee, flat)
         flat.flags.writeable = False
         return FootFrame(
             point=flat[0],
@@ -265,7 +319,8 @@ class FootKinematics:
         tolerance_rad: float = 1.0e-5,
         start: np.ndarray | None = None,
     ) -> IKResult:
-        """Joint angles of ``dofs`` that put the foot at a measured pose (damped Gauss–Newton).
+        """Joint angles of ``dofs`` that put the foot at a measured pose (damped Gauss–Newton,
+        :func:`solve_pose`).
 
         Minimises ``‖p(q) − p_meas‖² + w_R² ‖rotation error‖² + w_0² ‖q − guess‖²`` over the
         ``dofs``.  The prior term keeps the estimate on its branch where the foot position alone
@@ -294,42 +349,28 @@ class FootKinematics:
             Stop when the largest update is below this (rad).
         start : numpy.ndarray, optional
             (7,) where the iterations start (rad), if not at ``guess`` (the prior's centre):
-            e.g. the last estimate, whose frame is cached.
+            e.g. the last estimate.
 
         Returns
         -------
         IKResult
         """
         q = np.array(guess if start is None else start, dtype=float)
-        target = np.asarray(position, dtype=float) * self.mirror
-        target_rot = None
-        if orientation is not None:
-            target_rot = (
-                np.asarray(orientation, dtype=float) * self.mirror[:, None] * self.mirror[None, :]
-            )
-        centre = np.asarray(guess, dtype=float)[dofs]
-        eye = (damping_m2 + prior_weight_m**2) * np.eye(dofs.size)
+        mirror = self.mirror
+        target = np.asarray(position, dtype=float) * mirror
+        if orientation is None:
+            target_rot = _NO_ROTATION
+        else:
+            target_rot = np.asarray(orientation, dtype=float) * mirror[:, None] * mirror[None, :]
+        dofs = np.asarray(dofs, dtype=np.intp)
         prior = prior_weight_m**2
-        used, residual_m = 0, math.inf
-        for used in range(1, iterations + 1):  # noqa: B007 (the count is reported)
-            f = self.frame(q)
-            residual = f.point - target
-            jac = f.jacobian[:, dofs]
-            if target_rot is not None:
-                err = target_rot @ f.rotation.T
-                rotvec = 0.5 * np.array(
-                    [err[2, 1] - err[1, 2], err[0, 2] - err[2, 0], err[1, 0] - err[0, 1]]
-                )
-                residual = np.concatenate([residual, -orientation_weight_m * rotvec])
-                jac = np.vstack([jac, orientation_weight_m * f.axes[:, dofs]])
-            _, step, info = lapack.dposv(
-                jac.T @ jac + eye, -(jac.T @ residual + prior * (q[dofs] - centre))
-            )
-            if info != 0:
-                break
-            q[dofs] += step
-            # position error after the step, to first order (exact at convergence)
-            residual_m = math.hypot(*(residual[:3] + jac[:3] @ step).tolist())
-            if max(abs(v) for v in step.tolist()) < tolerance_rad:
-                break
+        residual_m, used = solve_pose(
+            q, dofs, target, target_rot, orientation is not None,
+            np.asarray(guess, dtype=float)[dofs], int(iterations), damping_m2 + prior,
+            orientation_weight_m, prior, tolerance_rad, self.geometry, *self.knee,
+        )  # fmt: skip
         return IKResult(q=q, residual_m=residual_m, iterations=used)
+
+
+_NO_ROTATION = np.eye(3)
+"""The ``target_rot`` :func:`solve_pose` is given without a measured orientation (unread)."""

@@ -43,24 +43,26 @@ from scipy.linalg import lapack
 
 from rehabplan.errors import ModelError
 from rehabplan.evaluation.context import Context
-from rehabplan.model.hill import (
-    force_velocity,
-)
 from rehabplan.model.leg import LegModel
 from rehabplan.model.passive import OPENSIM_SIGN, PASSIVE_KEYS
 from rehabplan.model.schema import N_DOF
 from rehabplan.muscles import TOLERANCES, distribute_forces, kernel
 from rehabplan.online.kinematics import FootKinematics
-from rehabplan.online.knee_table import KneeTable, velocity_pairs
+from rehabplan.online.knee_kernel import (
+    force_slope,
+    knee_reaction,
+    prepare_state,
+    solve_state,
+)
+from rehabplan.online.knee_table import KneeTable
 from rehabplan.settings import Settings
 
-COST_FACTORS = np.array([[3.0], [6.0], [3.0]])
-"""Coefficients of a group's marginal cost φ'(a) = quad a² + lin a + const from its actuators'
-Σ δ³/A³, Σ δ² lo/A³, Σ δ lo²/A³ (φ = Σ ((lo + δ a)/A)³, A the PCSA)."""
-CURVATURE_FLOOR = 1.0e-4
-"""Floor of a group's cost curvature φ''(a), relative to its cubic coefficient (the curvature
-at an excitation of 5e-5): keeps the force slope finite for an actuator just switching on."""
 _PARAMETERS = TOLERANCES.kernel_parameters()
+_SOLVER = (
+    TOLERANCES.tol, TOLERANCES.max_iter, TOLERANCES.stall, TOLERANCES.frame_retry_iter,
+    _PARAMETERS, TOLERANCES.scale_floor, TOLERANCES.rounding,
+)  # fmt: skip
+"""The single-frame kernel's tolerances, in the order of its arguments."""
 
 
 def solve_spd(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -152,37 +154,32 @@ class KneeShearModel:
         self.table = table
         self.kinematics = FootKinematics(model)
         self._mirror = self.kinematics.mirror
-        self._passive = tuple(model.data.passive[key] for key in PASSIVE_KEYS)
-        self._passive_k = np.array(
-            [[lim.k1, lim.k2, lim.k3, lim.k4, lim.theta1, lim.theta2] for lim in self._passive]
-        ).T
-        self._damping = model.data.passive_damping
+        passive = tuple(model.data.passive[key] for key in PASSIVE_KEYS)
         n = table.n_muscles
         reserves = muscles.reserves(N_DOF)
-        unit = reserves.arms
-        self._reserve_max = reserves.f_max
-        self._reserve_zero = np.zeros(reserves.count)
-        #: (M,) activation floors of the program's recruitment model, or None (the paper's).
-        self._floors = muscles.min_activation
-        self._eye = np.eye(N_DOF)
-        pcsa = np.concatenate([muscles.pcsa, reserves.pcsa])
         groups = reserves.groups(
             None if muscles.groups is None else np.unique(muscles.groups, return_inverse=True)[1],
             n,
-        )
+        ).astype(np.int64)
         self._groups = groups
-        self._pcsa = pcsa
-        self._indicator = (groups[:, None] == np.arange(groups.max() + 1)[None, :]).astype(float)
-        self._inv_pcsa3 = 1.0 / pcsa**3
-        axis = model.compression_axis(settings.knee.compression_axis)
-        self._components = -np.array([[axis[1], -axis[0], 0.0], [0.0, 0.0, 1.0]])
+        self._pcsa = np.concatenate([muscles.pcsa, reserves.pcsa])
         self._n_muscles = n
-        pairs = velocity_pairs(table.joint_index.size)
-        self._pair_i = np.array([i for i, _ in pairs])
-        self._pair_j = np.array([j for _, j in pairs])
-        self._exercised_arm_rows = table.joint_index
-        self._r = np.zeros((N_DOF, n + unit.shape[1]))
-        self._r[:, n:] = unit
+        axis = model.compression_axis(settings.knee.compression_axis)
+        #: (2, 3) the tibia-frame reaction's antero-posterior and medio-lateral shear components.
+        self._components = -np.array([[axis[1], -axis[0], 0.0], [0.0, 0.0, 1.0]])
+        floors = muscles.min_activation  # the recruitment model's floors, or None (the paper's)
+        # the arguments of knee_kernel.prepare_state after the state, in its order
+        self._model = (
+            table.data, *table.grid, n, table.joint_index.astype(np.int64),
+            np.asarray(table.posture, dtype=float),
+            np.array([[lim.k1, lim.k2, lim.k3, lim.k4, lim.theta1, lim.theta2] for lim in passive]).T.copy(),
+            OPENSIM_SIGN.astype(float), float(model.data.passive_damping),
+            np.zeros(n) if floors is None else np.asarray(floors, dtype=float),
+            np.asarray(reserves.f_max, dtype=float) * np.ones(reserves.count),
+            np.ascontiguousarray(reserves.arms, dtype=float), groups, int(groups.max()) + 1,
+            1.0 / self._pcsa**3, np.asarray(self._mirror, dtype=float),
+            self.kinematics.geometry, *self.kinematics.knee,
+        )  # fmt: skip
         self._cold = np.full(N_DOF, np.nan)
         #: Frames the single-frame kernel left to the full solver's hard-frame path (a count).
         self.hard_frames = 0
@@ -216,89 +213,30 @@ class KneeShearModel:
         return None if prepared is None else self.solve(prepared, force, warm)
 
     def prepare(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> PreparedState | None:
-        """The force-independent part of :meth:`evaluate`; ``None`` outside the grid."""
-        t = self.table
-        node = t.interpolate(q)
-        if node is None:
-            return None
-        q_full = t.posture.copy()
-        q_full[t.joint_index] = q
-        pair = qd[self._pair_i] * qd[self._pair_j]
-        tau = node["g"] + node["mass"] @ qdd + node["coriolis"] @ pair
-        inertial = node["k0"] + node["k_acc"] @ qdd + node["k_vel"] @ pair
-        frame = self.kinematics.frame(q_full)
-        arms = node["arms"]
-        # the model's joint-limit moments and damping (rehabplan.model.passive.passive_moments)
-        # for one frame, with its coefficients read once
-        k = self._passive_k
-        q_os = q_full * OPENSIM_SIGN
-        passive = (
-            k[0] * np.exp(k[1] * (q_os - k[5])) + k[2] * np.exp(k[3] * (q_os - k[4]))
-        ) * OPENSIM_SIGN
-        passive[t.joint_index] -= self._damping * qd
-        # Hill bounds: f_min the passive force, f_max − f_min the active force at this speed (≥ 0)
-        active = node["iso_active"] * force_velocity(
-            -(qd @ arms[self._exercised_arm_rows]) * node["velocity_scale"]
-        )
-        passive_force = node["passive_force"]
-        if self._floors is not None:
-            # recruitment floors raise f_min by a·(f_max − f_min) (rehabplan.muscles.recruitment)
-            passive_force = passive_force + self._floors * active
-            active = active - self._floors * active
-        lo = np.concatenate([passive_force, self._reserve_zero])
-        delta = np.concatenate([active, self._reserve_max])
-        mirror = self._mirror
-        rotation_t = frame.tibia_rotation.T
-        # the static optimisation's force-independent data (see kernel.solve_frame)
-        r = self._r.copy()
-        r[:, : self._n_muscles] = arms
-        e = self._indicator
-        weighted = delta * self._inv_pcsa3
-        cost = np.stack([weighted * delta * delta, weighted * delta * lo, weighted * lo * lo]) @ e
-        cost *= COST_FACTORS
-        scale = float(cost.sum(axis=0).max())
-        if not scale > 0.0:
-            return None
-        quad = cost[0]
-        cost /= scale
-        demand0 = tau - passive
-        return PreparedState(
-            demand0=demand0,
-            demand_slope=-frame.jacobian.T * mirror,
-            reaction0=rotation_t @ inertial,
-            reaction_slope=-rotation_t * mirror,
-            pull=node["pull_tibia"],
-            arms=r,
-            target0=demand0 - r @ lo,
-            b=(r * delta) @ e,
-            quad=cost[0],
-            lin=cost[1],
-            const=cost[2],
-            movable=quad > 0.0,
-            lower=np.zeros(quad.size),
-            upper=(quad > 0.0).astype(float),
-            scale=scale,
-            lo=lo,
-            delta=delta,
-        )
+        """The force-independent part of :meth:`evaluate`; ``None`` outside the grid
+        (:func:`~rehabplan.online.knee_kernel.prepare_state`)."""
+        ok, *fields = prepare_state(
+            np.asarray(q, dtype=float), np.asarray(qd, dtype=float),
+            np.asarray(qdd, dtype=float), *self._model,
+        )  # fmt: skip
+        return PreparedState(*fields) if ok else None
 
     def solve(
         self, p: PreparedState, force: np.ndarray, warm: np.ndarray | None = None
     ) -> KneeState | None:
         """Knee shear of a prepared state under the robot force ``force`` (3,) N, pelvis frame;
-        ``None`` when the muscles cannot balance the torques."""
-        target = p.target0 + p.demand_slope @ force
-        groups = p.quad.size
+        ``None`` when the muscles cannot balance the torques
+        (:func:`~rehabplan.online.knee_kernel.solve_state`)."""
+        force = np.asarray(force, dtype=float)
         lam = (
             warm[:N_DOF] / p.scale
-            if warm is not None and warm.shape == (N_DOF + groups,)
+            if warm is not None and warm.shape == (N_DOF + p.quad.size,)
             else self._cold
         )
-        a = np.empty(groups)
-        lam, _, status = kernel.solve_frame(
-            p.b, target, p.quad, p.lin, p.const, p.lower, p.upper, lam, TOLERANCES.tol,
-            TOLERANCES.max_iter, TOLERANCES.stall, TOLERANCES.frame_retry_iter, _PARAMETERS, TOLERANCES.scale_floor,
-            TOLERANCES.rounding, a,
+        status, lam, a, forces, shear = solve_state(
+            p.b, p.target0, p.demand_slope, force, p.quad, p.lin, p.const, p.lower, p.upper, lam,
+            *_SOLVER, p.lo, p.delta, self._groups, self._n_muscles, p.reaction0, p.reaction_slope,
+            p.pull, self._components,
         )  # fmt: skip
         if status == kernel.UNREACHABLE:
             return None
@@ -307,10 +245,12 @@ class KneeShearModel:
             if solved is None:
                 return None
             lam, a = solved
-        forces = (p.lo + p.delta * (self._indicator @ a))[: self._n_muscles]
-        reaction = p.reaction0 + p.reaction_slope @ force - p.pull.T @ forces
+            forces, shear = knee_reaction(
+                p.lo, p.delta, self._groups, a, self._n_muscles, p.reaction0, p.reaction_slope,
+                force, p.pull, self._components,
+            )  # fmt: skip
         return KneeState(
-            shear_N=self._components @ reaction,
+            shear_N=shear,
             muscle_forces_N=forces,
             warm_start=np.concatenate([lam * p.scale, a]),
             prepared=p,
@@ -329,18 +269,10 @@ class KneeShearModel:
         frame (N/N): the force itself, and the muscles' response to it through dτ/dF = −Jᵀ
         (implicit differentiation of the static optimisation on its active set)."""
         p = state.prepared
-        a = state.warm_start[N_DOF:]
-        free = p.movable & (a > 0.0) & (a < 1.0)
-        curvature = np.maximum(2.0 * p.quad * a + p.lin, CURVATURE_FLOOR * p.quad)
-        kappa = np.where(free, 1.0 / curvature, 0.0)
-        schur = (p.b * kappa) @ p.b.T
-        d_lam = solve_spd(
-            schur + 1e-10 * max(float(np.trace(schur)), 1e-300) * self._eye, p.demand_slope
-        )
-        d_forces = (p.delta[:, None] * (self._indicator @ (kappa[:, None] * (p.b.T @ d_lam))))[
-            : self._n_muscles
-        ]
-        return self._components @ (p.reaction_slope - p.pull.T @ d_forces)
+        return force_slope(
+            state.warm_start[N_DOF:], p.b, p.quad, p.lin, p.movable, p.delta, self._groups,
+            self._n_muscles, p.demand_slope, p.reaction_slope, p.pull, self._components,
+        )  # fmt: skip
 
     def _hard_frame(
         self, p: PreparedState, force: np.ndarray

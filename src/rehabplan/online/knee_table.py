@@ -27,6 +27,7 @@ from rehabplan.model.hill import (
 )
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
+from rehabplan.online.knee_kernel import interpolate_row
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.settings import Settings
 from rehabplan.units import DEG
@@ -67,23 +68,29 @@ class KneeTable:
     shape: tuple[int, ...]
     n_muscles: int
     data: np.ndarray
-    _strides: tuple[int, ...] = field(init=False, repr=False)
-    _bits: np.ndarray = field(init=False, repr=False)
+    _grid: np.ndarray = field(init=False, repr=False)
+    _cells: np.ndarray = field(init=False, repr=False)
     _corner_offsets: np.ndarray = field(init=False, repr=False)
-    _last_cell: tuple[int, ...] = field(init=False, repr=False)
-    _last_node: tuple[float, ...] = field(init=False, repr=False)
     _slices: dict[str, tuple[slice, tuple[int, ...]]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         m = len(self.shape)
         strides = np.array([int(np.prod(self.shape[j + 1 :])) for j in range(m)])
-        bits = np.array(list(itertools.product((0, 1), repeat=m)), dtype=bool)
-        object.__setattr__(self, "_bits", bits)
-        object.__setattr__(self, "_corner_offsets", bits.astype(int) @ strides)
-        object.__setattr__(self, "_last_cell", tuple(int(c) - 2 for c in self.shape))
-        object.__setattr__(self, "_last_node", tuple(float(c) - 1.0 for c in self.shape))
-        object.__setattr__(self, "_strides", tuple(int(v) for v in strides))
+        bits = np.array(list(itertools.product((0, 1), repeat=m)), dtype=np.int64)
+        last = np.array(self.shape, dtype=float) - 1.0
+        grid = np.stack([self.lower_rad, self.step_rad, last]).astype(float)
+        cells = np.stack([np.array(self.shape) - 2, strides]).astype(np.int64)
+        object.__setattr__(self, "_grid", np.ascontiguousarray(grid))
+        object.__setattr__(self, "_cells", np.ascontiguousarray(cells))
+        object.__setattr__(self, "_corner_offsets", bits @ strides.astype(np.int64))
         object.__setattr__(self, "_slices", _layout(self.n_muscles, m))
+
+    @property
+    def grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The grid as :func:`~rehabplan.online.knee_kernel.interpolate_row` reads it: (3, m)
+        first node, spacing (rad) and last node's index; (2, m) last cell's index and flat
+        stride; (2^m,) the flat offsets of a cell's corners."""
+        return self._grid, self._cells, self._corner_offsets
 
     @classmethod
     def build(
@@ -196,21 +203,14 @@ class KneeTable:
     def contains(self, q: np.ndarray) -> bool:
         """Whether exercised-joint angles ``q`` (m,) rad lie on the grid."""
         u = (q - self.lower_rad) / self.step_rad
-        return bool(np.all(u >= -1e-9) and np.all(u <= np.array(self._last_node) + 1e-9))
+        return bool(np.all(u >= -1e-9) and np.all(u <= self._grid[2] + 1e-9))
 
     def interpolate(self, q: np.ndarray) -> dict[str, np.ndarray] | None:
         """The tabulated quantities at exercised-joint angles ``q`` (m,) rad, by name (shapes as
         in :attr:`data`); ``None`` outside the grid."""
-        base, weights = 0, [1.0]
-        for j, value in enumerate(((q - self.lower_rad) / self.step_rad).tolist()):
-            if not -1e-9 <= value <= self._last_node[j] + 1e-9:
-                return None
-            cell = min(max(int(value), 0), self._last_cell[j])
-            frac = value - cell
-            base += cell * self._strides[j]
-            # corners in the order of _corner_offsets: the last DOF's bit varies fastest
-            weights = [w * f for w in weights for f in (1.0 - frac, frac)]
-        row = np.asarray(weights) @ self.data[base + self._corner_offsets]
+        row = np.empty(self.data.shape[1])
+        if not interpolate_row(self.data, *self.grid, np.asarray(q, dtype=float), row):
+            return None
         return {name: row[part].reshape(shape) for name, (part, shape) in self._slices.items()}
 
 
