@@ -15,6 +15,8 @@ The first 20,000 steps of the tracking streams are also replayed three times by 
 correctors and the least time of each step kept: the code's own cost with the shared machine's
 interference filtered out.  Baseline in the same run: the package's full single-frame chain for the same job
 (``LegModel.analyse`` → ``solve_muscles`` → ``knee_load`` for one state), per step.
+``--steps N`` shortens every stream (and the replays) to N steps; ``--before SRC`` times the
+same streams in the same run on the package in ``SRC`` (a subprocess) for the *before* rows.
 Writes ``benchmarks/results/online.md``.
 """
 
@@ -25,8 +27,11 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
+import argparse  # noqa: E402
 import gc  # noqa: E402
+import json  # noqa: E402
 import platform  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -142,14 +147,28 @@ def baseline(program, measurements: list[Measurement], steps: int) -> np.ndarray
     return out
 
 
-def row(name: str, latency: np.ndarray) -> str:
+STATS = ("p50", "p99", "p99.9", "max", "mean", "over")
+"""The summary of a stream's per-step times: percentiles, max and mean (µs), and the share of
+steps over the target."""
+
+
+def summary(latency: np.ndarray) -> dict[str, float]:
+    """:data:`STATS` of per-step times ``latency`` (µs), with their count."""
     p50, p99, p999 = np.percentile(latency, [50, 99, 99.9])
-    over = float(np.mean(latency > TARGET_P99_US))
-    return f"| {name} | {latency.size:,} | {p50:.0f} | {p99:.0f} | {p999:.0f} | {latency.max():.0f} | {latency.mean():.0f} | {over:.2%} |"
+    return {
+        "steps": int(latency.size), "p50": float(p50), "p99": float(p99), "p99.9": float(p999),
+        "max": float(latency.max()), "mean": float(latency.mean()),
+        "over": float(np.mean(latency > TARGET_P99_US)),
+    }  # fmt: skip
 
 
-def main() -> str:
+def measure(steps: int | None = None) -> dict:
+    """Every stream timed, by row name (:func:`summary`), with the run's facts; ``steps``
+    shortens every stream (and the replays) to that many steps."""
     started = time.perf_counter()
+    nominal_steps, deviated_steps, joint_steps, quiet_steps = (
+        (STEPS, DEVIATED_STEPS, JOINT_STEPS, QUIET_STEPS) if steps is None else (steps,) * 4
+    )
     program = design(
         rp.Patient(1.75, 70.0, sex="male", side="right"), settings_from_dict(QUICK), seed=2
     )
@@ -158,11 +177,13 @@ def main() -> str:
     knee = KneeShearModel(KneeTable.build(ev, model, settings), model, settings)
     build = time.perf_counter() - build
     probe = Corrector(program, knee=knee)
-    nominal = stream(probe, STEPS, 0.0, seed=1)
-    deviated = stream(probe, DEVIATED_STEPS, 3.0, seed=2)
-    angles = stream(probe, JOINT_STEPS, 0.0, seed=3, joints=True)
-    # the 140,000 recorded samples are the benchmark's, not the loop's: keep the garbage
-    # collector from walking them during the timed steps
+    nominal = stream(probe, nominal_steps, 0.0, seed=1)
+    deviated = stream(probe, deviated_steps, 3.0, seed=2)
+    angles = stream(probe, joint_steps, 0.0, seed=3, joints=True)
+    # warm up (the Numba kernels' first calls load them from the disk cache)
+    run(Corrector(program, knee=knee), nominal[:QUIET_PASSES])
+    # the recorded samples are the benchmark's, not the loop's: keep the garbage collector
+    # from walking them during the timed steps
     gc.collect()
     gc.freeze()
     lat_nominal, cpu_nominal, c1 = timed(Corrector(program, knee=knee), nominal)
@@ -170,54 +191,121 @@ def main() -> str:
     lat_angles, cpu_angles, c3 = timed(Corrector(program, knee=knee), angles)
     lat_base = baseline(program, nominal, BASELINE_STEPS)
     lat_quiet = replayed_minimum(
-        lambda: Corrector(program, knee=knee), nominal[:QUIET_STEPS], QUIET_PASSES
+        lambda: Corrector(program, knee=knee), nominal[:quiet_steps], QUIET_PASSES
     )
     quiet_angles = replayed_minimum(
-        lambda: Corrector(program, knee=knee), angles[:QUIET_STEPS], QUIET_PASSES
+        lambda: Corrector(program, knee=knee), angles[:quiet_steps], QUIET_PASSES
     )
-    states = {c1.state.value, c2.state.value, c3.state.value}
-    p99 = float(np.percentile(lat_nominal, 99))
-    p99_cpu = max(float(np.percentile(x, 99)) for x in (cpu_nominal, cpu_angles))
+    rows = {
+        "tracking, foot pose, sensor noise: wall clock": lat_nominal,
+        "tracking, foot pose: thread CPU time": cpu_nominal,
+        f"tracking, foot pose, least of {QUIET_PASSES} replays (interference filtered)": lat_quiet,
+        f"tracking, joint angles ({JOINT_NOISE_DEG:g}° noise): wall clock": lat_angles,
+        "tracking, joint angles: thread CPU time": cpu_angles,
+        f"tracking, joint angles, least of {QUIET_PASSES} replays (interference filtered)": quiet_angles,
+        "3° off the program (two states, force corrected): wall clock": lat_deviated,
+        "3° off the program: thread CPU time": cpu_deviated,
+        "baseline: full chain, one state (analyse → solve_muscles → knee_load)": lat_base,
+    }  # fmt: skip
+    return {
+        "rows": {name: summary(values) for name, values in rows.items()},
+        "period": float(ev.cycle.period),
+        "table": list(knee.table.shape),
+        "build": build,
+        "states": sorted({c1.state.value, c2.state.value, c3.state.value}),
+        "hard_frames": int(knee.hard_frames),
+        "total": time.perf_counter() - started,
+    }
+
+
+def before_measure(src: Path, steps: int | None) -> dict:
+    """:func:`measure` of the package in ``src``, in a subprocess."""
+    env = dict(os.environ, PYTHONPATH=str(src))
+    command = [sys.executable, __file__, "--json"] + (
+        [] if steps is None else ["--steps", str(steps)]
+    )
+    out = subprocess.run(command, env=env, check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def row(name: str, stats: dict[str, float]) -> str:
+    """A table row of :func:`summary`."""
+    cells = " | ".join(f"{stats[key]:.0f}" for key in STATS[:-1])
+    return f"| {name} | {stats['steps']:,} | {cells} | {stats['over']:.2%} |"
+
+
+CPU_ROWS = (
+    "tracking, foot pose: thread CPU time",
+    "tracking, joint angles: thread CPU time",
+    "3° off the program: thread CPU time",
+)
+"""The rows of the steps' own CPU time, which the target is for."""
+
+
+def main(steps: int | None = None, before_src: Path | None = None) -> str:
+    before = None if before_src is None else before_measure(before_src, steps)
+    now = measure(steps)
+    header = "| stream | steps | p50 | p99 | p99.9 | max | mean | steps > 1 ms |"
     lines = [
         "# Online corrector: `Corrector.step` latency",
         "",
-        f"Program: the quick design (seed 2) for the standard 175 cm / 70 kg male, period {ev.cycle.period:.2f} s;",
-        f"knee table {knee.table.shape} nodes, built in {build:.2f} s.  Each step timed on its own; µs.",
+        f"Program: the quick design (seed 2) for the standard 175 cm / 70 kg male, period {now['period']:.2f} s;",
+        f"knee table {tuple(now['table'])} nodes, built in {now['build']:.2f} s.  Each step timed on its own; µs.",
         f"Machine: {platform.machine()}, Python {sys.version.split()[0]}, numpy {np.__version__}, one thread; "
-        "a shared 2-core VM, so the tail includes the other tenant's interference.",
+        "a shared 2-core VM, so the wall-clock tail includes the other tenants' interference; the "
+        "thread CPU time (`thread_time_ns`) is what the step itself costs.",
         "",
-        "| stream | steps | p50 | p99 | p99.9 | max | mean | steps > 1 ms |",
+        header,
         "|---|---:|---:|---:|---:|---:|---:|---:|",
-        row("tracking, foot pose, sensor noise: wall clock", lat_nominal),
-        row("tracking, foot pose: thread CPU time", cpu_nominal),
-        row(
-            f"tracking, foot pose, first {QUIET_STEPS:,} steps, least of {QUIET_PASSES} replays (interference filtered)",
-            lat_quiet,
-        ),
-        row(f"tracking, joint angles ({JOINT_NOISE_DEG:g}° noise): wall clock", lat_angles),
-        row("tracking, joint angles: thread CPU time", cpu_angles),
-        row(
-            f"tracking, joint angles, least of {QUIET_PASSES} replays (interference filtered)",
-            quiet_angles,
-        ),
-        row("3° off the program (two states, force corrected): wall clock", lat_deviated),
-        row("3° off the program: thread CPU time", cpu_deviated),
-        row("baseline: full chain, one state (analyse → solve_muscles → knee_load)", lat_base),
-        "",
-        f"Target p99 < {TARGET_P99_US:.0f} µs for a 1 kHz loop: wall clock **{'met' if p99 < TARGET_P99_US else 'not met'}** (tracking p99 {p99:.0f} µs); "
-        f"the steps' own CPU time **{'met' if p99_cpu < TARGET_P99_US else 'not met'}** (worst tracking p99 {p99_cpu:.0f} µs). "
-        "A wall-clock step far above its CPU time is a step the scheduler preempted: with more runnable "
-        "processes than cores it hands the core to another for a time slice of milliseconds.",
-        f"Final states: {sorted(states)} (the streams never fault).  Total run {time.perf_counter() - started:.0f} s.",
-        f"Muscle solves left by the compiled single-frame kernel (`rehabplan.muscles.kernel.solve_frame`) "
-        f"to the full solver's hard-frame path (a slower solver), over all streams and replays: {knee.hard_frames}.",
-        "",
     ]
-    return "\n".join(lines)
+    for name, stats in now["rows"].items():
+        lines.append(row(name, stats))
+        if before is not None:
+            lines.append(row(f"*before:* {name}", before["rows"][name]))
+    worst = max(now["rows"][name]["p99"] for name in CPU_ROWS)
+    lines += [
+        "",
+        f"Target: the steps' own CPU time p99 ≤ {TARGET_P99_US:.0f} µs on every stream: "
+        f"**{'met' if worst <= TARGET_P99_US else 'not met'}** (worst p99 {worst:.0f} µs"
+        + (
+            ""
+            if before is None
+            else f"; before {max(before['rows'][name]['p99'] for name in CPU_ROWS):.0f} µs"
+        )
+        + ").  A wall-clock step far above its CPU time is a step the scheduler preempted: with more "
+        "runnable processes than cores it hands the core to another for a time slice of milliseconds.",
+        f"Final states: {now['states']} (the streams never fault).  Run {now['total']:.0f} s.",
+        f"Muscle solves left by the compiled single-frame kernel (`rehabplan.muscles.kernel.solve_frame`) "
+        f"to the full solver's hard-frame path (a slower solver), over all streams and replays: {now['hard_frames']}.",
+    ]
+    if before is not None:
+        lines.append(
+            f"The *before* rows are the same streams in the same run on {BEFORE_LABEL or 'the previous sources'} "
+            f"(a subprocess, `--before SRC`; run {before['total']:.0f} s, {before['hard_frames']} hard frames)."
+        )
+    if steps is not None:
+        lines.append(
+            f"Streams shortened to {steps:,} steps each (`--steps`; the full run times "
+            f"{STEPS:,} foot-pose steps)."
+        )
+    return "\n".join(lines) + "\n"
 
+
+BEFORE_LABEL = ""
+"""How the results name the ``--before`` sources (``--before-label``)."""
 
 if __name__ == "__main__":
-    report = main()
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report, encoding="utf-8")
-    print(report)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, help="steps of every stream (shorter runs)")
+    parser.add_argument("--before", type=Path, help="src folder of the package to compare with")
+    parser.add_argument("--before-label", default="", help="how the results name it")
+    parser.add_argument("--json", action="store_true", help="print the measurements as JSON only")
+    args = parser.parse_args()
+    if args.json:
+        print(json.dumps(measure(args.steps)))
+    else:
+        BEFORE_LABEL = args.before_label
+        report = main(args.steps, args.before)
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(report, encoding="utf-8")
+        print(report)

@@ -16,6 +16,8 @@ import pytest
 from hypothesis import HealthCheck, example, given
 from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
+from reference_knee import interpolate as reference_interpolate
+from reference_knee import reference_state
 
 import rehabplan as rp
 from rehabplan.cli import main
@@ -595,6 +597,50 @@ def test_knee_shear_model_matches_solve_muscles_off_the_program(program, knee) -
         np.testing.assert_allclose(
             slope[:, j], (up.shear_N - down.shear_N) / 2e-3, rtol=0, atol=2e-3
         )
+
+
+def test_compiled_knee_model_matches_its_numpy_reference(program, knee) -> None:
+    """Random states over the grid (and a margin outside it) and random forces: the compiled
+    per-step kernels (interpolation, the state's demand and Hill bounds, the muscle solve and
+    the knee reaction) against the same table and model in NumPy, the muscles by the full
+    solver: the same optimum to the solvers' tolerance, the same grid and feasibility
+    verdicts."""
+    rng = np.random.default_rng(5)
+    t = knee.table
+    high = t.lower_rad + t.step_rad * (np.array(t.shape) - 1)
+    checked = 0
+    for _ in range(40):
+        q = rng.uniform(t.lower_rad - 0.05, high + 0.05)
+        qd = rng.uniform(-1.5, 1.5, q.size)
+        qdd = rng.uniform(-8.0, 8.0, q.size)
+        force = rng.uniform(-30.0, 30.0, 3)
+        row = reference_interpolate(t, q)
+        node = t.interpolate(q)
+        assert (row is None) == (node is None)
+        if row is None:
+            continue
+        np.testing.assert_allclose(
+            node["arms"].ravel(), row[: node["arms"].size], rtol=1e-12, atol=1e-15
+        )
+        expected = reference_state(t, program.model, program.settings, q, qd, qdd, force)
+        prepared = knee.prepare(q, qd, qdd)
+        assert prepared is not None
+        state = knee.solve(prepared, force)
+        assert (state is None) == (expected is None)
+        if state is None:
+            continue
+        checked += 1
+        demand = prepared.demand0 + prepared.demand_slope @ force
+        np.testing.assert_allclose(demand, expected["demand"], rtol=0, atol=1e-5)
+        np.testing.assert_allclose(prepared.lo, expected["lo"], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            prepared.lo + prepared.delta, expected["hi"], rtol=1e-12, atol=1e-9
+        )
+        np.testing.assert_allclose(
+            state.muscle_forces_N, expected["muscle_forces_N"], rtol=1e-5, atol=1e-3
+        )
+        np.testing.assert_allclose(state.shear_N, expected["shear_N"], rtol=0, atol=1e-3)
+    assert checked >= 10
 
 
 def test_program_path_equals_the_quintic_cycle(program) -> None:

@@ -183,11 +183,12 @@ def correct_force(
         step, results = restored
         force = force + step
         corrected = True
-    sizes = np.array([r.magnitude_N for r in results])
+    shear = tuple(r.magnitude_N for r in results)
     aim = 0.98 * target_N
     for _ in range(iterations):
-        if sizes.max() <= target_N:
+        if max(shear) <= target_N:
             break
+        sizes = np.array(shear)
         # each state's ‖shear‖ to first order in ΔF: size + gᵀ ΔF, g = Gᵀ s/‖s‖
         rows = np.array(
             [knee.slope(r).T @ (r.shear_N / max(size, 1e-9)) for r, size in zip(results, sizes)]
@@ -203,30 +204,30 @@ def correct_force(
         starts = tuple(r.warm_start for r in results)
         for _ in range(BACKTRACKS):
             trial = _all_present(solve(force + delta, starts))
-            if trial is not None and max(r.magnitude_N for r in trial) < sizes.max():
+            if trial is not None and max(r.magnitude_N for r in trial) < max(shear):
                 accepted = trial
                 break
             delta = 0.5 * delta
         if accepted is None:
             # the slopes no longer describe the shear (a muscle group switching on or off
             # makes it kink, and the Newton step overshoots): a derivative-free search
-            found = _search_step(solve, force, starts, float(sizes.max()))
+            found = _search_step(solve, force, starts, max(shear))
             if found is None:
                 break  # no nearby force lowers the worst state's shear
             delta, accepted = found
         force, results, corrected = force + delta, accepted, True
-        sizes = np.array([r.magnitude_N for r in results])
-    shear = tuple(float(v) for v in sizes)
-    if sizes.max() > limit_N:
+        shear = tuple(r.magnitude_N for r in results)
+    worst = max(shear)
+    if worst > limit_N:
         return ForceCorrection(
             force,
             shear,
             results,
             corrected,
             False,
-            f"the knee shear cannot be brought within {limit_N:g} N (predicted {sizes.max():.1f} N)",
+            f"the knee shear cannot be brought within {limit_N:g} N (predicted {worst:.1f} N)",
         )
-    magnitude = float(np.sqrt(force @ force))
+    magnitude = math.sqrt(force @ force)
     if magnitude > max_force_N:
         return ForceCorrection(
             force,

@@ -274,7 +274,8 @@ class Corrector(JointEstimation, Pausing):
             # a leg held back (or flung ahead) by the patient: rejoin at a nearby phase if
             # one is within the bound, else stop
             shift = self._rephase(t, q_est)
-            deviation = max_abs_difference(q_est, self.path.state(t)[0])
+            q_prog = self.path.state(t)
+            deviation = max_abs_difference(q_est, q_prog[0])
             if deviation > self.online.safe_deviation_deg * DEG:
                 self.path.delay_s -= shift
                 return self._fail_safe(
@@ -284,7 +285,7 @@ class Corrector(JointEstimation, Pausing):
             self._blend, rephased = None, True
         if self._blend is not None and t >= self._blend.end_s:
             self._blend = None
-        reference = self.path.state(t) if self._blend is None else self._blend.state(t)
+        reference = q_prog if self._blend is None else self._blend.state(t)
         deviation_now = max_abs_difference(q_est, reference[0])
         if self._blend is None and (
             rephased or deviation_now > self.online.replan_threshold_deg * DEG

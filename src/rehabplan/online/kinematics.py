@@ -263,6 +263,8 @@ class FootKinematics:
     def __init__(self, model: LegModel) -> None:
         geometry = model.scaled.geometry
         self.mirror = np.array([1.0, 1.0, -1.0]) if model.patient.side is Side.LEFT else np.ones(3)
+        self._mirror_rows = self.mirror[:, None].copy()
+        self._mirror_both = self.mirror[:, None] * self.mirror[None, :]
         self.geometry = np.zeros(10)
         self.geometry[HIP] = geometry.hip_centre
         self.geometry[ANKLE] = geometry.ankle_centre
@@ -298,12 +300,11 @@ class FootKinematics:
     def point_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(3,) contact point (m) and (3, 7) Jacobian (m/rad), pelvis frame."""
         f = self.frame(q)
-        return f.point * self.mirror, f.jacobian * self.mirror[:, None]
+        return f.point * self.mirror, f.jacobian * self._mirror_rows
 
     def orientation(self, q: np.ndarray) -> np.ndarray:
         """(3, 3) foot frame → pelvis frame (for a left leg, the mirror image's)."""
-        r = self.frame(q).rotation
-        return r * self.mirror[:, None] * self.mirror[None, :]
+        return self.frame(q).rotation * self._mirror_both
 
     def solve(
         self,
@@ -356,12 +357,11 @@ class FootKinematics:
         IKResult
         """
         q = np.array(guess if start is None else start, dtype=float)
-        mirror = self.mirror
-        target = np.asarray(position, dtype=float) * mirror
+        target = np.asarray(position, dtype=float) * self.mirror
         if orientation is None:
             target_rot = _NO_ROTATION
         else:
-            target_rot = np.asarray(orientation, dtype=float) * mirror[:, None] * mirror[None, :]
+            target_rot = np.asarray(orientation, dtype=float) * self._mirror_both
         dofs = np.asarray(dofs, dtype=np.intp)
         prior = prior_weight_m**2
         residual_m, used = solve_pose(

@@ -30,6 +30,10 @@ force — the coupling that force_design's exact fallback iterates over.
 :func:`~rehabplan.online.correction.correct_force` uses it for minimum-norm Newton steps; the
 grid is :class:`~rehabplan.online.knee_table.KneeTable`.
 
+The per-step numerics (:meth:`KneeShearModel.prepare`, :meth:`~KneeShearModel.solve`,
+:meth:`~KneeShearModel.slope`) are compiled kernels (:mod:`rehabplan.online.knee_kernel`): on
+arrays of a few dozen entries NumPy's per-call overhead, not the arithmetic, set their cost.
+
 A state outside the grid, or one whose muscles cannot balance the torques, is not certified.
 """
 
