@@ -283,7 +283,10 @@ class FootKinematics:
     def frame(self, q: np.ndarray) -> FootFrame:
         """The foot at joint angles ``q`` (7,) rad, right-leg frame (read-only arrays)."""
         flat = np.empty((FRAME_ROWS, 3))
-        foot_frame(np.asarray(q, dtype=float), self.geometry, *self.knee, flat)
+        x_breaks, x_coeffs, y_breaks, y_coeffs = self.knee
+        foot_frame(
+            np.asarray(q, dtype=float), self.geometry, x_breaks, x_coeffs, y_breaks, y_coeffs, flat
+        )
         flat.flags.writeable = False
         return FootFrame(
             point=flat[0],
