@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
@@ -382,7 +382,7 @@ def relaxed_hold_force(
     rank = int(np.sum(sing > 1e-9 * max(float(sing.max()), 1e-300)))
     null = vt[rank:].T  # (6, k)
     weights = np.array([HOLD_FORCE_WEIGHT] * 3 + [HOLD_MOMENT_WEIGHT] * 3)
-    moment_prepared = replace(prepared, demand_slope=-axes.T, reaction_slope=np.zeros((3, 3)))
+    moment_prepared = prepared.changed(demand_slope=-axes.T, reaction_slope=np.zeros((3, 3)))
 
     def evaluate(x: np.ndarray, start: np.ndarray | None) -> KneeState | None:
         return knee.solve(knee.with_torque(prepared, axes.T @ x[3:]), x[:3], start)
@@ -391,9 +391,11 @@ def relaxed_hold_force(
     tie = HOLD_CONTINUITY_WEIGHT if continuous and anchor is not None else 0.0
 
     def objective(state: KneeState, x: np.ndarray) -> float:
-        value = float(state.shear_N @ state.shear_N + np.sum((weights * x) ** 2))
+        weighted = weights * x
+        value = float(state.shear_N @ state.shear_N + weighted @ weighted)
         if anchor is not None and tie:
-            value += tie**2 * float(np.sum((x - anchor) ** 2))
+            away = x - anchor
+            value += tie**2 * float(away @ away)
         return value
 
     z = np.zeros(null.shape[1])
@@ -410,7 +412,15 @@ def relaxed_hold_force(
     value = objective(state, x)
     for _ in range(HOLD_ITERATIONS if null.shape[1] else 0):
         slope = np.concatenate(
-            [knee.slope(state), knee.slope(replace(state, prepared=moment_prepared))], axis=1
+            [
+                knee.slope(state),
+                knee.slope(
+                    KneeState(
+                        state.shear_N, state.muscle_forces_N, state.warm_start, moment_prepared
+                    )
+                ),
+            ],
+            axis=1,
         )
         # minimise ‖shear + slope (N dz)‖² + ‖W (x + N dz)‖² (+ w_c² ‖x + N dz − x_start‖²)
         rows = np.concatenate([slope @ null, weights[:, None] * null, tie * null])

@@ -40,7 +40,7 @@ A state outside the grid, or one whose muscles cannot balance the torques, is no
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import lapack
@@ -110,6 +110,16 @@ class PreparedState:
     scale: float
     lo: np.ndarray
     delta: np.ndarray
+
+    def changed(self, **fields: np.ndarray) -> PreparedState:
+        """A copy with ``fields`` replaced (:func:`dataclasses.replace`, without its
+        per-call introspection: the hold redesign makes one per muscle solve)."""
+        values = {name: getattr(self, name) for name in _PREPARED_FIELDS}
+        values.update(fields)
+        return PreparedState(**values)
+
+
+_PREPARED_FIELDS = tuple(PreparedState.__dataclass_fields__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -266,7 +276,7 @@ class KneeShearModel:
         robot's force (e.g. the foot plate's moment mapped through the joint axes): the
         muscles must supply that much less (the knee reaction, a force, is otherwise
         unchanged by a pure moment on the foot)."""
-        return replace(p, demand0=p.demand0 - torque, target0=p.target0 - torque)
+        return p.changed(demand0=p.demand0 - torque, target0=p.target0 - torque)
 
     def slope(self, state: KneeState) -> np.ndarray:
         """(2, 3) derivative of ``state``'s shear with respect to the robot's force, pelvis
