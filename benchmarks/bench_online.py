@@ -15,6 +15,8 @@ The first 20,000 steps of the tracking streams are also replayed three times by 
 correctors and the least time of each step kept: the code's own cost with the shared machine's
 interference filtered out.  Baseline in the same run: the package's full single-frame chain for the same job
 (``LegModel.analyse`` → ``solve_muscles`` → ``knee_load`` for one state), per step.
+The 3° stream's CPU times are also reported split by the state of each step's command: following
+the program (tracking, correcting) or recovering (paused, stopping).
 ``--steps N`` shortens every stream (and the replays) to N steps; ``--before SRC`` times the
 same streams in the same run on the package in ``SRC`` (a subprocess) for the *before* rows.
 Writes ``benchmarks/results/online.md``.
@@ -30,6 +32,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import gc  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -41,7 +44,7 @@ import numpy as np  # noqa: E402
 import rehabplan as rp  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
 from rehabplan.evaluation.context import Context  # noqa: E402
-from rehabplan.online import Corrector, KneeShearModel, KneeTable, Measurement  # noqa: E402
+from rehabplan.online import Corrector, KneeShearModel, KneeTable, Measurement, State  # noqa: E402
 from rehabplan.robot.muscle_solve import solve_muscles  # noqa: E402
 from rehabplan.settings import settings_from_dict  # noqa: E402
 from rehabplan.units import DEG  # noqa: E402
@@ -58,6 +61,8 @@ JOINT_NOISE_DEG = 0.05
 BASELINE_STEPS = 300
 QUIET_STEPS, QUIET_PASSES = 20_000, 3
 TARGET_P99_US = 1000.0
+FOLLOWING = (State.TRACKING, State.CORRECTING)
+"""The states in which the corrector follows the program (not paused, not stopping)."""
 
 
 def stream(
@@ -93,24 +98,27 @@ def stream(
 
 def timed(
     corrector: Corrector, measurements: list[Measurement]
-) -> tuple[np.ndarray, np.ndarray, Corrector]:
+) -> tuple[np.ndarray, np.ndarray, Corrector, np.ndarray]:
     """Per-step wall-clock latency and thread CPU time (µs) of ``corrector`` over
-    ``measurements``."""
+    ``measurements``, and whether each step's command was in a state that follows the
+    program (tracking or correcting)."""
     latency = np.empty(len(measurements))
     cpu = np.empty(len(measurements))
+    following = np.empty(len(measurements), dtype=bool)
     clock, thread = time.perf_counter_ns, time.thread_time_ns
     step = corrector.step
     for k, m in enumerate(measurements):
         start, start_cpu = clock(), thread()
-        step(m.timestamp_s, m)
+        command = step(m.timestamp_s, m)
         cpu[k] = thread() - start_cpu
         latency[k] = clock() - start
-    return latency / 1e3, cpu / 1e3, corrector
+        following[k] = command.state in FOLLOWING
+    return latency / 1e3, cpu / 1e3, corrector, following
 
 
 def run(corrector: Corrector, measurements: list[Measurement]) -> tuple[np.ndarray, Corrector]:
     """Per-step wall-clock latency (µs) of ``corrector`` over ``measurements``."""
-    latency, _, corrector = timed(corrector, measurements)
+    latency, _, corrector, _ = timed(corrector, measurements)
     return latency, corrector
 
 
@@ -153,7 +161,9 @@ steps over the target."""
 
 
 def summary(latency: np.ndarray) -> dict[str, float]:
-    """:data:`STATS` of per-step times ``latency`` (µs), with their count."""
+    """:data:`STATS` of per-step times ``latency`` (µs), with their count (NaN for none)."""
+    if latency.size == 0:
+        return {"steps": 0, **{key: math.nan for key in STATS}}
     p50, p99, p999 = np.percentile(latency, [50, 99, 99.9])
     return {
         "steps": int(latency.size), "p50": float(p50), "p99": float(p99), "p99.9": float(p999),
@@ -186,9 +196,9 @@ def measure(steps: int | None = None) -> dict:
     # from walking them during the timed steps
     gc.collect()
     gc.freeze()
-    lat_nominal, cpu_nominal, c1 = timed(Corrector(program, knee=knee), nominal)
-    lat_deviated, cpu_deviated, c2 = timed(Corrector(program, knee=knee), deviated)
-    lat_angles, cpu_angles, c3 = timed(Corrector(program, knee=knee), angles)
+    lat_nominal, cpu_nominal, c1, _ = timed(Corrector(program, knee=knee), nominal)
+    lat_deviated, cpu_deviated, c2, following = timed(Corrector(program, knee=knee), deviated)
+    lat_angles, cpu_angles, c3, _ = timed(Corrector(program, knee=knee), angles)
     lat_base = baseline(program, nominal, BASELINE_STEPS)
     lat_quiet = replayed_minimum(
         lambda: Corrector(program, knee=knee), nominal[:quiet_steps], QUIET_PASSES
@@ -205,6 +215,8 @@ def measure(steps: int | None = None) -> dict:
         f"tracking, joint angles, least of {QUIET_PASSES} replays (interference filtered)": quiet_angles,
         "3° off the program (two states, force corrected): wall clock": lat_deviated,
         "3° off the program: thread CPU time": cpu_deviated,
+        "3° off the program, its steps tracking or correcting: thread CPU time": cpu_deviated[following],
+        "3° off the program, its steps paused or stopping: thread CPU time": cpu_deviated[~following],
         "baseline: full chain, one state (analyse → solve_muscles → knee_load)": lat_base,
     }  # fmt: skip
     return {
@@ -214,6 +226,7 @@ def measure(steps: int | None = None) -> dict:
         "build": build,
         "states": sorted({c1.state.value, c2.state.value, c3.state.value}),
         "hard_frames": int(knee.hard_frames),
+        "deviated_events": [f"{e.state.value} at {e.t_s:.3f} s" for e in c2.events],
         "total": time.perf_counter() - started,
     }
 
@@ -237,9 +250,10 @@ def row(name: str, stats: dict[str, float]) -> str:
 CPU_ROWS = (
     "tracking, foot pose: thread CPU time",
     "tracking, joint angles: thread CPU time",
-    "3° off the program: thread CPU time",
+    "3° off the program, its steps tracking or correcting: thread CPU time",
 )
-"""The rows of the steps' own CPU time, which the target is for."""
+"""The rows of the steps' own CPU time the target is for: the corrector following the program
+(a pause and a safe stop, with their hold designs, are the recovery's, reported apart)."""
 
 
 def main(steps: int | None = None, before_src: Path | None = None) -> str:
@@ -265,7 +279,8 @@ def main(steps: int | None = None, before_src: Path | None = None) -> str:
     worst = max(now["rows"][name]["p99"] for name in CPU_ROWS)
     lines += [
         "",
-        f"Target: the steps' own CPU time p99 ≤ {TARGET_P99_US:.0f} µs on every stream: "
+        f"Target: the steps' own CPU time p99 ≤ {TARGET_P99_US:.0f} µs on every stream while the "
+        "corrector follows the program (the CPU rows above but the 3° stream's paused or stopping steps): "
         f"**{'met' if worst <= TARGET_P99_US else 'not met'}** (worst p99 {worst:.0f} µs"
         + (
             ""
@@ -274,7 +289,10 @@ def main(steps: int | None = None, before_src: Path | None = None) -> str:
         )
         + ").  A wall-clock step far above its CPU time is a step the scheduler preempted: with more "
         "runnable processes than cores it hands the core to another for a time slice of milliseconds.",
-        f"Final states: {now['states']} (the streams never fault).  Run {now['total']:.0f} s.",
+        f"Final states: {now['states']}; the 3° stream's state changes: "
+        f"{', '.join(now['deviated_events']) or 'none'}"
+        + ("" if before is None else f" (before: {', '.join(before['deviated_events']) or 'none'})")
+        + f".  Run {now['total']:.0f} s.",
         f"Muscle solves left by the compiled single-frame kernel (`rehabplan.muscles.kernel.solve_frame`) "
         f"to the full solver's hard-frame path (a slower solver), over all streams and replays: {now['hard_frames']}.",
     ]
