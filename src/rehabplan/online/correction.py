@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
@@ -183,11 +183,12 @@ def correct_force(
         step, results = restored
         force = force + step
         corrected = True
-    sizes = np.array([r.magnitude_N for r in results])
+    shear = tuple(r.magnitude_N for r in results)
     aim = 0.98 * target_N
     for _ in range(iterations):
-        if sizes.max() <= target_N:
+        if max(shear) <= target_N:
             break
+        sizes = np.array(shear)
         # each state's ‖shear‖ to first order in ΔF: size + gᵀ ΔF, g = Gᵀ s/‖s‖
         rows = np.array(
             [knee.slope(r).T @ (r.shear_N / max(size, 1e-9)) for r, size in zip(results, sizes)]
@@ -203,30 +204,30 @@ def correct_force(
         starts = tuple(r.warm_start for r in results)
         for _ in range(BACKTRACKS):
             trial = _all_present(solve(force + delta, starts))
-            if trial is not None and max(r.magnitude_N for r in trial) < sizes.max():
+            if trial is not None and max(r.magnitude_N for r in trial) < max(shear):
                 accepted = trial
                 break
             delta = 0.5 * delta
         if accepted is None:
             # the slopes no longer describe the shear (a muscle group switching on or off
             # makes it kink, and the Newton step overshoots): a derivative-free search
-            found = _search_step(solve, force, starts, float(sizes.max()))
+            found = _search_step(solve, force, starts, max(shear))
             if found is None:
                 break  # no nearby force lowers the worst state's shear
             delta, accepted = found
         force, results, corrected = force + delta, accepted, True
-        sizes = np.array([r.magnitude_N for r in results])
-    shear = tuple(float(v) for v in sizes)
-    if sizes.max() > limit_N:
+        shear = tuple(r.magnitude_N for r in results)
+    worst = max(shear)
+    if worst > limit_N:
         return ForceCorrection(
             force,
             shear,
             results,
             corrected,
             False,
-            f"the knee shear cannot be brought within {limit_N:g} N (predicted {sizes.max():.1f} N)",
+            f"the knee shear cannot be brought within {limit_N:g} N (predicted {worst:.1f} N)",
         )
-    magnitude = float(np.sqrt(force @ force))
+    magnitude = math.sqrt(force @ force)
     if magnitude > max_force_N:
         return ForceCorrection(
             force,
@@ -381,7 +382,7 @@ def relaxed_hold_force(
     rank = int(np.sum(sing > 1e-9 * max(float(sing.max()), 1e-300)))
     null = vt[rank:].T  # (6, k)
     weights = np.array([HOLD_FORCE_WEIGHT] * 3 + [HOLD_MOMENT_WEIGHT] * 3)
-    moment_prepared = replace(prepared, demand_slope=-axes.T, reaction_slope=np.zeros((3, 3)))
+    moment_prepared = prepared.changed(demand_slope=-axes.T, reaction_slope=np.zeros((3, 3)))
 
     def evaluate(x: np.ndarray, start: np.ndarray | None) -> KneeState | None:
         return knee.solve(knee.with_torque(prepared, axes.T @ x[3:]), x[:3], start)
@@ -390,9 +391,11 @@ def relaxed_hold_force(
     tie = HOLD_CONTINUITY_WEIGHT if continuous and anchor is not None else 0.0
 
     def objective(state: KneeState, x: np.ndarray) -> float:
-        value = float(state.shear_N @ state.shear_N + np.sum((weights * x) ** 2))
+        weighted = weights * x
+        value = float(state.shear_N @ state.shear_N + weighted @ weighted)
         if anchor is not None and tie:
-            value += tie**2 * float(np.sum((x - anchor) ** 2))
+            away = x - anchor
+            value += tie**2 * float(away @ away)
         return value
 
     z = np.zeros(null.shape[1])
@@ -409,7 +412,15 @@ def relaxed_hold_force(
     value = objective(state, x)
     for _ in range(HOLD_ITERATIONS if null.shape[1] else 0):
         slope = np.concatenate(
-            [knee.slope(state), knee.slope(replace(state, prepared=moment_prepared))], axis=1
+            [
+                knee.slope(state),
+                knee.slope(
+                    KneeState(
+                        state.shear_N, state.muscle_forces_N, state.warm_start, moment_prepared
+                    )
+                ),
+            ],
+            axis=1,
         )
         # minimise ‖shear + slope (N dz)‖² + ‖W (x + N dz)‖² (+ w_c² ‖x + N dz − x_start‖²)
         rows = np.concatenate([slope @ null, weights[:, None] * null, tie * null])
