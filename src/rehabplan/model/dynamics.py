@@ -136,6 +136,35 @@ def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True, nogil=True)
+def _world_inertia_times(
+    rot: np.ndarray,
+    inertia: np.ndarray,
+    vector: np.ndarray,
+    local: np.ndarray,
+    scratch: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``out = R I R^T vector``: a body's inertia (kg m², body frame) in the world frame, times
+    a world vector (``rot`` (3, 3) the body's orientation; ``local``, ``scratch`` (3,) scratch
+    space distinct from ``out``)."""
+    for i in range(3):
+        total = 0.0
+        for k in range(3):
+            total += rot[k, i] * vector[k]
+        local[i] = total
+    for i in range(3):
+        total = 0.0
+        for k in range(3):
+            total += inertia[i, k] * local[k]
+        scratch[i] = total
+    for i in range(3):
+        total = 0.0
+        for k in range(3):
+            total += rot[i, k] * scratch[k]
+        out[i] = total
+
+
+@njit(cache=True, nogil=True)
 def _generalised_forces_kernel(
     rot: np.ndarray,
     origin: np.ndarray,
@@ -250,38 +279,9 @@ def _generalised_forces_kernel(
             for i in range(3):
                 acc = origin_acc[b, i] + t1[i] + spin[i]
                 force[b, i] = mass[b] * (acc - gravity[i])
-            # I_world α = R I (R^T α), and likewise for ω
-            for i in range(3):
-                total = 0.0
-                for k in range(3):
-                    total += rot[f, b, k, i] * alpha[b, k]
-                local[i] = total
-            for i in range(3):
-                total = 0.0
-                for k in range(3):
-                    total += inertia[b, i, k] * local[k]
-                t1[i] = total
-            for i in range(3):
-                total = 0.0
-                for k in range(3):
-                    total += rot[f, b, i, k] * t1[k]
-                moment[b, i] = total
+            _world_inertia_times(rot[f, b], inertia[b], alpha[b], local, t1, moment[b])
             if gyroscopic:
-                for i in range(3):
-                    total = 0.0
-                    for k in range(3):
-                        total += rot[f, b, k, i] * omega[b, k]
-                    local[i] = total
-                for i in range(3):
-                    total = 0.0
-                    for k in range(3):
-                        total += inertia[b, i, k] * local[k]
-                    t1[i] = total
-                for i in range(3):
-                    total = 0.0
-                    for k in range(3):
-                        total += rot[f, b, i, k] * t1[k]
-                    spin[i] = total
+                _world_inertia_times(rot[f, b], inertia[b], omega[b], local, t1, spin)
                 _cross(omega[b], spin, t2)
                 for i in range(3):
                     moment[b, i] += t2[i]

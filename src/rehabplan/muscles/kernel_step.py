@@ -14,12 +14,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 __all__ = [
-    "certificate", "cholesky_solve", "compiled", "direction", "evaluate", "inlined", "line_step",
-    "outer_products", "weights",
+    "SENSITIVITY_RIDGE", "active_set_response", "certificate", "cholesky_solve", "compiled",
+    "direction", "evaluate", "factor_solve", "inlined", "line_step", "outer_products", "weights",
 ]  # fmt: skip
+
+SENSITIVITY_RIDGE = 1e-10
+"""Diagonal added to the reduced KKT matrix of :func:`active_set_response`, relative to its
+trace, so that a DOF no free group serves gets no multiplier change instead of an infinite
+one."""
 
 #: The compilation of every kernel function: cached on disk, ``nogil`` so that threads may
 #: share the work, NumPy's error model (a division by zero gives inf or NaN, no exception).
@@ -100,7 +106,8 @@ def evaluate(gen, target, quad, lin, const, lower, upper, lam, mu, drive, a, gra
 @compiled
 def cholesky_solve(matrix, rhs, out):
     """Solve ``matrix x = rhs`` (symmetric positive definite, lower triangle read) into ``out``;
-    ``matrix`` is overwritten by its Cholesky factor.  A non-positive pivot gives NaN.
+    ``matrix`` is overwritten by its Cholesky factor.  A non-positive pivot gives NaN.  ``rhs``
+    and ``out`` may be the same array.
 
     Parameters
     ----------
@@ -123,16 +130,101 @@ def cholesky_solve(matrix, rhs, out):
             for m in range(j):
                 entry -= matrix[i, m] * matrix[j, m]
             matrix[i, j] = entry / root
+    factor_solve(matrix, rhs, out)
+
+
+@compiled
+def factor_solve(factor, rhs, out):
+    """Solve ``L L^T x = rhs`` into ``out`` by forward and back substitution, ``L`` the lower
+    triangle of ``factor`` (as :func:`cholesky_solve` leaves it).
+
+    Parameters
+    ----------
+    factor : ndarray, shape (n, n)
+        The Cholesky factor (lower triangle read).
+    rhs : ndarray, shape (n,)
+        Right-hand side.
+    out : ndarray, shape (n,)
+        Out: the solution.
+    """
+    n = rhs.shape[0]
     for i in range(n):
         value = rhs[i]
         for m in range(i):
-            value -= matrix[i, m] * out[m]
-        out[i] = value / matrix[i, i]
+            value -= factor[i, m] * out[m]
+        out[i] = value / factor[i, i]
     for i in range(n - 1, -1, -1):
         value = out[i]
         for m in range(i + 1, n):
-            value -= matrix[m, i] * out[m]
-        out[i] = value / matrix[i, i]
+            value -= factor[m, i] * out[m]
+        out[i] = value / factor[i, i]
+
+
+@compiled
+def active_set_response(b, weight, rhs, gram, column, d_lam, out):
+    """The excitations' response ``out`` (G, m) of a solved frame to changes ``rhs`` (n, m) of
+    its target torque, by implicit differentiation of the static optimisation's KKT conditions
+    on its active set: ``phi_g'(a_g) = b_g . lam`` and ``B a = tau`` give
+    ``(B W B^T + r I) d_lam = rhs`` and ``da = W B^T d_lam`` (``r`` :data:`SENSITIVITY_RIDGE`
+    times the trace of ``B W B^T``), by Cholesky, or by LU where the
+    matrix is not positive definite to rounding.
+
+    Parameters
+    ----------
+    b : ndarray, shape (n, G)
+        Torque per unit excitation of each group (N*m).
+    weight : ndarray, shape (G,)
+        ``W``: the inverse cost curvature ``1 / phi_g''(a_g)`` of the groups strictly inside
+        their bounds, zero for the others.
+    rhs : ndarray, shape (n, m)
+        Torque change per unit of each of ``m`` inputs (N*m per unit).
+    gram : ndarray, shape (n, n)
+        Scratch space.
+    column : ndarray, shape (n,)
+        Scratch space.
+    d_lam : ndarray, shape (n, m)
+        Out: the multipliers' response.
+    out : ndarray, shape (G, m)
+        Out: the excitations' response (per unit of each input).
+    """
+    n, groups = b.shape
+    inputs = rhs.shape[1]
+    _reduced_matrix(b, weight, gram)
+    for c in range(inputs):
+        for i in range(n):
+            column[i] = rhs[i, c]
+        if c == 0:
+            cholesky_solve(gram, column, column)
+        else:
+            factor_solve(gram, column, column)
+        for i in range(n):
+            d_lam[i, c] = column[i]
+    if not np.all(np.isfinite(d_lam)):  # not positive definite to rounding: LU
+        _reduced_matrix(b, weight, gram)
+        d_lam[:] = np.linalg.solve(gram, rhs)
+    for g in range(groups):
+        for c in range(inputs):
+            total = 0.0
+            for i in range(n):
+                total += b[i, g] * d_lam[i, c]
+            out[g, c] = weight[g] * total
+
+
+@compiled
+def _reduced_matrix(b, weight, out):
+    """``out = B W B^T + r I`` (n, n), symmetric (see :func:`active_set_response`)."""
+    n, groups = b.shape
+    trace = 0.0
+    for i in range(n):
+        for j in range(i + 1):
+            total = 0.0
+            for g in range(groups):
+                total += b[i, g] * weight[g] * b[j, g]
+            out[i, j] = out[j, i] = total
+        trace += out[i, i]
+    shift = SENSITIVITY_RIDGE * max(trace, 1e-300)
+    for i in range(n):
+        out[i, i] += shift
 
 
 @compiled

@@ -23,7 +23,7 @@ import numpy as np
 
 from rehabplan.model.hill import force_velocity
 from rehabplan.muscles.kernel import CONVERGED, solve_frame
-from rehabplan.muscles.kernel_step import cholesky_solve, compiled
+from rehabplan.muscles.kernel_step import active_set_response, compiled
 from rehabplan.online.kinematics import FRAME_ROWS, foot_frame
 
 N_DOF = 7
@@ -311,29 +311,11 @@ def force_slope(
     for k in range(n_groups):
         if movable[k] and 0.0 < a[k] < 1.0:
             kappa[k] = 1.0 / max(2.0 * quad[k] * a[k] + lin[k], CURVATURE_FLOOR * quad[k])
-    schur = np.zeros((N_DOF, N_DOF))
-    for i in range(N_DOF):
-        for j in range(N_DOF):
-            for k in range(n_groups):
-                schur[i, j] += b[i, k] * kappa[k] * b[j, k]
-    ridge = 1e-10 * max(np.trace(schur), 1e-300)
-    for i in range(N_DOF):
-        schur[i, i] += ridge
-    d_lam = np.empty((N_DOF, 3))
-    column = np.empty(N_DOF)
-    for c in range(3):
-        factor = schur.copy()
-        cholesky_solve(factor, np.ascontiguousarray(demand_slope[:, c]), column)
-        d_lam[:, c] = column
-    if not np.all(np.isfinite(d_lam)):  # not positive definite to rounding: LU
-        d_lam = np.linalg.solve(schur, np.ascontiguousarray(demand_slope))
-    d_excitation = np.zeros((n_groups, 3))
-    for k in range(n_groups):
-        for c in range(3):
-            value = 0.0
-            for i in range(N_DOF):
-                value += b[i, k] * d_lam[i, c]
-            d_excitation[k, c] = kappa[k] * value
+    d_excitation = np.empty((n_groups, 3))
+    active_set_response(
+        b, kappa, np.ascontiguousarray(demand_slope), np.empty((N_DOF, N_DOF)),
+        np.empty(N_DOF), np.empty((N_DOF, 3)), d_excitation,
+    )  # fmt: skip
     out = np.zeros((2, 3))
     for c in range(3):
         reaction = np.empty(3)

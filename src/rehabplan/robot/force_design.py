@@ -38,6 +38,7 @@ from numba import njit
 
 from rehabplan.errors import ConfigError
 from rehabplan.model.analysis import KneeLoad, MotionAnalysis
+from rehabplan.muscles.kernel_step import active_set_response
 from rehabplan.robot.muscle_solve import MuscleModel, MuscleSolution, solve_muscles
 
 
@@ -226,9 +227,6 @@ def design_force(
 
 NEWTON_MAX_STEP_N = 50.0
 """Largest force change of one Newton step (N), to stay where the linearisation holds."""
-SENSITIVITY_REGULARISATION = 1e-10
-"""Relative diagonal added to the reduced KKT matrix of the sensitivity (of its trace), so that
-a DOF no free group serves gets no multiplier change instead of an infinite one."""
 
 
 def shear_jacobian(
@@ -261,7 +259,6 @@ def shear_jacobian(
         np.ascontiguousarray(analysis.tibia_rotation, dtype=float),
         np.ascontiguousarray(analysis.compression_axis, dtype=float),
         m,
-        SENSITIVITY_REGULARISATION,
     )
 
 
@@ -279,7 +276,6 @@ def _shear_jacobian_kernel(
     tibia_rotation: np.ndarray,
     axis: np.ndarray,
     m: int,
-    regularisation: float,
 ) -> np.ndarray:
     """:func:`shear_jacobian` frame by frame, compiled: (N, 3, 3).
 
@@ -295,7 +291,9 @@ def _shear_jacobian_kernel(
     curvature = np.empty(n_groups)
     weight = np.empty(n_groups)
     reduced = np.empty((n_dof, n_dof))
+    column = np.empty(n_dof)
     d_tau = np.empty((n_dof, 3))
+    d_lam = np.empty((n_dof, 3))
     d_a = np.empty((n_groups, 3))
     d_reaction = np.empty((3, 3))
     d_tibia = np.empty((3, 3))
@@ -312,48 +310,10 @@ def _shear_jacobian_kernel(
             a = excitation[f, g]
             free = a > 0.0 and a < 1.0 and curvature[g] > 0.0
             weight[g] = 1.0 / curvature[g] if free else 0.0
-        trace = 0.0
         for i in range(n_dof):
-            for j in range(i + 1):
-                total = 0.0
-                for g in range(n_groups):
-                    total += b[i, g] * weight[g] * b[j, g]
-                reduced[i, j] = total
-            trace += reduced[i, i]
-        shift = regularisation * max(trace, 1e-300)
-        for i in range(n_dof):
-            reduced[i, i] += shift
             for c in range(3):
                 d_tau[i, c] = -foot_jacobian[f, c, i] * mirror[c]
-        # d_lam = reduced^-1 d_tau by Cholesky (reduced is symmetric positive definite)
-        for j in range(n_dof):
-            total = reduced[j, j]
-            for k in range(j):
-                total -= reduced[j, k] ** 2
-            reduced[j, j] = np.sqrt(total)
-            for i in range(j + 1, n_dof):
-                total = reduced[i, j]
-                for k in range(j):
-                    total -= reduced[i, k] * reduced[j, k]
-                reduced[i, j] = total / reduced[j, j]
-        d_lam = d_tau
-        for c in range(3):
-            for i in range(n_dof):
-                total = d_lam[i, c]
-                for k in range(i):
-                    total -= reduced[i, k] * d_lam[k, c]
-                d_lam[i, c] = total / reduced[i, i]
-            for i in range(n_dof - 1, -1, -1):
-                total = d_lam[i, c]
-                for k in range(i + 1, n_dof):
-                    total -= reduced[k, i] * d_lam[k, c]
-                d_lam[i, c] = total / reduced[i, i]
-        for g in range(n_groups):
-            for c in range(3):
-                total = 0.0
-                for d in range(n_dof):
-                    total += b[d, g] * d_lam[d, c]
-                d_a[g, c] = weight[g] * total
+        active_set_response(b, weight, d_tau, reduced, column, d_lam, d_a)
         for i in range(3):
             for c in range(3):
                 total = -mirror[i] if i == c else 0.0
