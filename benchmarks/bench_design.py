@@ -14,7 +14,8 @@ Writes ``benchmarks/results/design.md``.
 Options: ``--optimizers cmaes,ga`` (default ``cmaes``), ``--patients standard,small,tall``,
 ``--seeds K`` (seeds 0..K-1, default 5), ``--budget N`` (CMA-ES evaluations; the GA is then
 capped at N / 100 generations), ``--ga-cap N`` (GA generation cap), ``--workers W`` (designs
-run in W processes at once, default 1; wall times then include the contention).
+run in W processes at once, default 1; wall times then include the contention), ``--cmaes JSON``
+(overrides of ``[cmaes]``, e.g. ``'{"run_stall_evaluations": 400}'``, for comparing variants).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
+import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -107,11 +109,16 @@ def run(job: tuple[str, str, int, Settings]) -> dict:
     }
 
 
-def configs(budget: int | None, ga_cap: int | None) -> dict[str, Settings]:
-    """The settings of each optimiser."""
+def configs(
+    budget: int | None, ga_cap: int | None, cmaes_overrides: dict | None = None
+) -> dict[str, Settings]:
+    """The settings of each optimiser (``cmaes_overrides``: fields of ``[cmaes]``)."""
     base = Settings()
     ga_cap = ga_cap or (budget // 100 if budget else None)
-    cmaes = base.cmaes if budget is None else CMAESSettings(max_evaluations=budget)
+    overrides = dict(cmaes_overrides or {}) | (
+        {} if budget is None else {"max_evaluations": budget}
+    )
+    cmaes = CMAESSettings(**(base.cmaes.model_dump() | overrides))
     ga = base.ga if ga_cap is None else GASettings(max_generations=ga_cap)
     return {
         "cmaes": base.model_copy(update={"cmaes": cmaes}),
@@ -174,8 +181,9 @@ def main(
     budget: int | None = None,
     ga_cap: int | None = None,
     workers: int = 1,
+    cmaes_overrides: dict | None = None,
 ) -> str:
-    settings = configs(budget, ga_cap)
+    settings = configs(budget, ga_cap, cmaes_overrides)
     jobs = [
         (patient, opt, seed, settings[opt])
         for seed in range(seeds)
@@ -194,12 +202,18 @@ def main(
                     order[r["patient"], r["optimizer"], r["seed"]],
                 )
             )
-            write(rows, workers, budget, ga_cap, done=len(rows), total=len(jobs))
+            write(rows, workers, budget, ga_cap, len(rows), len(jobs), cmaes_overrides)
     return RESULTS.read_text()
 
 
 def write(
-    rows: list[dict], workers: int, budget: int | None, ga_cap: int | None, done: int, total: int
+    rows: list[dict],
+    workers: int,
+    budget: int | None,
+    ga_cap: int | None,
+    done: int,
+    total: int,
+    cmaes_overrides: dict | None = None,
 ) -> None:
     """Write the table of the designs finished so far (rewritten after each design)."""
     header = (
@@ -207,6 +221,7 @@ def write(
         "single thread per design"
         + (f", {workers} designs at a time" if workers > 1 else "")
         + (f", CMA-ES budget {budget} evaluations" if budget else "")
+        + (f", [cmaes] overrides {json.dumps(cmaes_overrides)}" if cmaes_overrides else "")
         + (f", GA capped at {ga_cap or budget // 100} generations" if ga_cap or budget else "")
         + ". The machine (2 cores) was shared with other jobs: wall times are inflated by the load, "
         "CPU times much less so."
@@ -233,5 +248,6 @@ if __name__ == "__main__":
             budget=_int("--budget"),
             ga_cap=_int("--ga-cap"),
             workers=_int("--workers") or 1,
+            cmaes_overrides=json.loads(_option("--cmaes") or "{}"),
         )
     )
