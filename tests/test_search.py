@@ -317,52 +317,6 @@ def test_cmaes_run_tolerance_ends_a_run_at_that_step() -> None:
             CMAES(**bad)
 
 
-@dataclass
-class Tilted:
-    """E = 1 + 1e-9 x_0 on [0, 1]^6: every plan feasible, E all but flat (no 0.1 % rise)."""
-
-    names: tuple[str, ...] = tuple("abcdef")
-    lower: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    upper: np.ndarray = field(default_factory=lambda: np.ones(6))
-
-    def evaluate(self, X: np.ndarray) -> Evaluated:
-        return Evaluated(1.0 + 1e-9 * X[:, 0], np.zeros(len(X)))
-
-
-def test_cmaes_stall_ends_a_run_that_does_not_raise_e() -> None:
-    # E never rises by 0.1 %, so each run ends once it has spent stall_evaluations since its
-    # first generation (within one generation), and the next run starts with a population x2
-    result = search(
-        Tilted(), CMAES(restarts=2, stall_evaluations=50), seed=3, termination=MaxGenerations(500)
-    )
-    assert (
-        "stall" in result.termination_reason and "after 2 restart(s)" in result.termination_reason
-    )
-    restarts = np.array([r.restart for r in result.history])
-    sizes = np.diff([0] + [r.evaluations for r in result.history])
-    for run in range(3):
-        told = sizes[restarts == run]
-        assert told.sum() - told[0] >= 50 and told.sum() - told[0] - told[-1] < 50
-    without = search(Tilted(), CMAES(restarts=2), seed=3, termination=MaxGenerations(30))
-    assert "generation limit" in without.termination_reason
-
-
-def test_cmaes_restart_patience_needs_that_many_restarts_without_gain() -> None:
-    # every run of a unimodal quadratic reaches the same maximum: with patience 2 the search
-    # stops after the second restart, not the first
-    result = search(
-        quadratic6(),
-        CMAES(restarts=5, restart_gain=1e-3, restart_patience=2, run_tolerance=1e-3),
-        seed=2,
-        termination=MaxGenerations(5000),
-    )
-    assert "restarts 1-2 improved the best E by" in result.termination_reason
-    assert max(r.restart for r in result.history) == 2
-    for bad in ({"restart_patience": 0}, {"stall_evaluations": 0}, {"stall_gain": -1.0}):
-        with pytest.raises(ConfigError, match=next(iter(bad))):
-            CMAES(**bad)
-
-
 def test_ga_records_no_restart() -> None:
     result = search(quadratic6(), GeneticAlgorithm(), seed=1, termination=MaxGenerations(3))
     assert [r.restart for r in result.history] == [0, 0, 0]

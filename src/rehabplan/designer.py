@@ -320,9 +320,6 @@ def _algorithm(optimizer: Optimizer, settings: Settings) -> tuple[Algorithm, Ter
         initial_samples=cm.initial_samples,
         run_tolerance=cm.run_tolerance,
         restart_gain=cm.restart_gain or None,
-        restart_patience=cm.restart_patience,
-        stall_evaluations=cm.run_stall_evaluations or None,
-        stall_gain=CONVERGED_GAIN,
     )
     return algorithm, any_of(MaxEvaluations(cm.max_evaluations), MaxGenerations(cm.max_generations))
 

@@ -292,13 +292,8 @@ class CMAESSettings(Record):
     run_tolerance: Finite = Field(1e-3, gt=0.0, lt=1.0)
     """A run ends (and a restart begins) once its steps are below this share of each range."""
     restart_gain: Finite = Field(1e-3, ge=0.0, le=1.0)
-    """The search stops (converged) after ``restart_patience`` restarts in a row that each
-    improved the best E by less than this share; 0 runs every restart the budget allows."""
-    restart_patience: int = Field(1, ge=1, le=100)
-    """Restarts in a row without a gain of ``restart_gain`` that stop the search."""
-    run_stall_evaluations: int = Field(0, ge=0, le=10_000_000)
-    """A run ends (and a restart begins) once its best feasible E has not risen by 0.1 %
-    within this many of its evaluations; 0: never (a run ends only on ``run_tolerance``)."""
+    """The search stops (converged) after a restart that improved the best E by less than this
+    share; 0 runs every restart the budget allows."""
     polish: bool = True
     """Polish the best plan by compass search on the program's grid after the search."""
     polish_finalists: int = Field(1, ge=1, le=100)

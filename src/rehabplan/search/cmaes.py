@@ -20,12 +20,9 @@ random point with the population multiplied by ``population_growth``.
 
 Stopping: ``run_tolerance`` ends a run once every coordinate's step is below that share of its
 range (``cma``'s ``tolx``; its own default, 1e-11, lets a run crawl on long after E stopped
-changing); ``stall_evaluations`` ends a run whose best feasible E has not risen by
-``stall_gain`` (relative) within that many of its evaluations (a run whose steps cannot shrink,
-e.g. along a force angle that has no effect at zero force, never meets ``run_tolerance``); and
-``restart_gain`` ends the whole search once ``restart_patience`` restarts in a row each improved
-the best feasible E of all earlier runs by less than that share: the convergence rule of the
-design (further restarts did not improve E).
+changing), and ``restart_gain`` ends the whole search at the first restart whose best feasible
+E improved the best of all earlier runs by less than that share: the convergence rule of the
+design (one further restart did not improve E).
 """
 
 from __future__ import annotations
@@ -84,20 +81,9 @@ class CMAES:
         A run ends once its steps are below this share of each range, in (0, 1); ``None``
         keeps ``cma``'s default (1e-11).
     restart_gain : float or None
-        Stop at the end of a restart whose best feasible E is less than
-        ``restart_gain * |best|`` above the best of the earlier runs, >= 0, if the
-        ``restart_patience - 1`` restarts before it did not improve either; ``None`` runs every
+        Stop at the end of the first restart whose best feasible E is less than
+        ``restart_gain * |best|`` above the best of the earlier runs, >= 0; ``None`` runs every
         restart.
-    restart_patience : int
-        Restarts in a row that must fail to improve E by ``restart_gain`` before the search
-        stops, >= 1 (default 1).
-    stall_evaluations : int or None
-        A run ends (and a restart begins) once its best feasible E has not risen by
-        ``stall_gain`` (relative) within this many of its evaluations (a run with no feasible
-        plan counts from its start), >= 1; ``None`` (the default) never ends a run this way.
-    stall_gain : float
-        Relative rise of a run's best feasible E that counts as progress for
-        ``stall_evaluations``, >= 0 (default 1e-3).
     """
 
     sigma0: float = 0.3
@@ -107,9 +93,6 @@ class CMAES:
     initial_samples: int = 0
     run_tolerance: float | None = None
     restart_gain: float | None = None
-    restart_patience: int = 1
-    stall_evaluations: int | None = None
-    stall_gain: float = 1e-3
 
     def __post_init__(self) -> None:
         if isinstance(self.sigma0, bool) or not isinstance(self.sigma0, (int, float)):
@@ -138,16 +121,6 @@ class CMAES:
         gain = self.restart_gain
         if gain is not None and not (isinstance(gain, (int, float)) and gain >= 0.0):
             raise ConfigError(f"restart_gain must be None or >= 0, got {gain!r}")
-        patience = self.restart_patience
-        if isinstance(patience, bool) or not isinstance(patience, int) or patience < 1:
-            raise ConfigError(f"restart_patience must be an integer >= 1, got {patience!r}")
-        stall = self.stall_evaluations
-        if stall is not None and (
-            isinstance(stall, bool) or not isinstance(stall, int) or stall < 1
-        ):
-            raise ConfigError(f"stall_evaluations must be None or an integer >= 1, got {stall!r}")
-        if not (isinstance(self.stall_gain, (int, float)) and self.stall_gain >= 0.0):
-            raise ConfigError(f"stall_gain must be >= 0, got {self.stall_gain!r}")
 
     def start(self, space: ParameterSpace, rng: np.random.Generator) -> CMAESRun:
         """Begin a run on ``space`` drawing all randomness from ``rng``."""
@@ -172,11 +145,6 @@ class CMAESRun:
         self._asked: list[FloatArray] = []
         self._run_best: list[float | None] = []
         """Best feasible E of each run so far (``None`` while a run has found none)."""
-        self._run_evaluations = 0
-        """Plans the current run's strategy has been told."""
-        self._progress: tuple[float | None, int] = (None, 0)
-        """The current run's best E at its last rise by ``stall_gain``, and its evaluations
-        then."""
         self._begin_run()
 
     @property
@@ -190,7 +158,6 @@ class CMAESRun:
     def _begin_run(self) -> None:
         """Start a run: from a uniform sample's best when there is one, else at once."""
         self._run_best.append(None)
-        self._run_evaluations, self._progress = 0, (None, 0)
         if self._settings.initial_samples:
             self._es = None
             self._sample = self._rng.random((self._settings.initial_samples, self._space.dimension))
@@ -226,45 +193,21 @@ class CMAESRun:
             best, top = self._run_best[-1], float(feasible.max())
             self._run_best[-1] = top if best is None else max(best, top)
 
-    def _stalled(self) -> bool:
-        """Whether the current run's best feasible E has not risen by ``stall_gain`` within
-        ``stall_evaluations`` of its evaluations (noting a rise when there is one)."""
-        stall = self._settings.stall_evaluations
-        if stall is None:
-            return False
-        best, (reference, since) = self._run_best[-1], self._progress
-        if best is not None and (
-            reference is None or best - reference > self._settings.stall_gain * abs(reference)
-        ):
-            self._progress = (best, self._run_evaluations)
-            return False
-        return self._run_evaluations - since >= stall
-
-    def _gain_of_run(self, run: int) -> float | None:
-        """Relative gain of run ``run``'s best feasible E over every earlier run's best
-        (``None`` when either has no feasible plan)."""
-        earlier = [b for b in self._run_best[:run] if b is not None]
-        last = self._run_best[run]
-        if not earlier or last is None:
+    def _restart_did_not_help(self) -> str | None:
+        """Why the search stops after the run just ended, if that run was a restart that
+        improved the best E by less than ``restart_gain`` (relative), else ``None``."""
+        gain = self._settings.restart_gain
+        earlier = [b for b in self._run_best[:-1] if b is not None]
+        last = self._run_best[-1]
+        if gain is None or not earlier or last is None:
             return None
         before = max(earlier)
-        return (last - before) / abs(before) if before else last - before
-
-    def _restart_did_not_help(self) -> str | None:
-        """Why the search stops after the run just ended, if it and the
-        ``restart_patience - 1`` runs before it were restarts that each improved the best E by
-        less than ``restart_gain`` (relative), else ``None``."""
-        gain, patience = self._settings.restart_gain, self._settings.restart_patience
-        runs = len(self._run_best)
-        if gain is None or runs <= patience:
+        improvement = (last - before) / abs(before) if before else last - before
+        if improvement >= gain:
             return None
-        gains = [self._gain_of_run(run) for run in range(runs - patience, runs)]
-        if any(g is None or g >= gain for g in gains):
-            return None
-        improvement = max(g for g in gains if g is not None)
-        last = f"restart {runs - 1}" if patience == 1 else f"restarts {runs - patience}-{runs - 1}"
         return (
-            f"{last} improved the best E by {max(improvement, 0.0):.3%} (< {gain:.3%}): converged"
+            f"restart {len(self._run_best) - 1} improved the best E by {max(improvement, 0.0):.3%}"
+            f" (< {gain:.3%}): converged"
         )
 
     def tell(self, evaluated: Evaluated) -> None:
@@ -276,10 +219,7 @@ class CMAESRun:
             return
         values = told_values(evaluated.fitness, evaluated.violation)
         self._es.tell(self._asked, values.tolist())
-        self._run_evaluations += len(self._asked)
-        stopped = dict(self._es.stop())
-        if self._stalled():
-            stopped["stall"] = self._settings.stall_evaluations
+        stopped = self._es.stop()
         if not stopped:
             return
         self.stop_reason = self._restart_did_not_help()
