@@ -15,7 +15,7 @@ Options: ``--optimizers cmaes,ga`` (default ``cmaes``), ``--patients standard,sm
 ``--seeds K`` (seeds 0..K-1, default 5), ``--budget N`` (CMA-ES evaluations; the GA is then
 capped at N / 100 generations), ``--ga-cap N`` (GA generation cap), ``--workers W`` (designs
 run in W processes at once, default 1; wall times then include the contention), ``--cmaes JSON``
-(overrides of ``[cmaes]``, e.g. ``'{"run_stall_evaluations": 400}'``, for comparing variants).
+(overrides of ``[cmaes]``, e.g. ``'{"initial_samples": 1000}'``, for comparing variants).
 """
 
 from __future__ import annotations
