@@ -282,13 +282,17 @@ class CMAESSettings(Record):
     population_size: int | None = Field(None, ge=4, le=10000)
     max_generations: int = Field(1000, ge=1, le=100000)
     """Generation cap, a safety beside the evaluation budget (which normally stops the search)."""
-    initial_samples: int = Field(100, ge=0, le=100000)
+    initial_samples: int = Field(1000, ge=0, le=100000)
     """Uniform plans evaluated before each run, which starts from their best (0: one random
-    start point); the feasible region is small, so a single random start is mostly outside."""
+    start point); the feasible region is small, so a single random start is mostly outside, and
+    the run's motion is the program's (its basin of the initial force follows): 1,000 rather
+    than 100 brought the worst seeds of the standard adult from 32,094 to 34,247 N·s
+    (``benchmarks/results/design.md``, issue 13)."""
     restarts: int = Field(9, ge=0, le=100)
     """IPOP restarts after a run converges (each from a fresh random start, population x2)."""
-    max_evaluations: int = Field(2000, ge=1, le=10_000_000)
-    """Evaluation budget of the whole search, restarts included (the GA's typical budget)."""
+    max_evaluations: int = Field(3000, ge=1, le=10_000_000)
+    """Evaluation budget of the whole search, the initial samples and restarts included (2,000
+    for CMA-ES after the 1,000 initial samples, the GA's typical budget)."""
     run_tolerance: Finite = Field(1e-3, gt=0.0, lt=1.0)
     """A run ends (and a restart begins) once its steps are below this share of each range."""
     restart_gain: Finite = Field(1e-3, ge=0.0, le=1.0)
