@@ -286,7 +286,7 @@ class CMAESSettings(Record):
     """Uniform plans evaluated before each run, which starts from their best (0: one random
     start point); the feasible region is small, so a single random start is mostly outside, and
     the run's motion is the program's (its basin of the initial force follows): 1,000 rather
-    than 100 brought the worst seeds of the standard adult from 32,094 to 34,247 N·s
+    than 100 raised the standard adult's worst seed of 0–4 from 32,094 to 33,286 N·s
     (``benchmarks/results/design.md``, issue 13)."""
     restarts: int = Field(9, ge=0, le=100)
     """IPOP restarts after a run converges (each from a fresh random start, population x2)."""
