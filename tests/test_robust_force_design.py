@@ -23,7 +23,7 @@ from rehabplan.evaluation.records import Evaluation
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.io.program_folder import load_design
 from rehabplan.robot.muscle_solve import solve_muscles
-from rehabplan.robot.robust_force_design import design_force_jointly, frame_step
+from rehabplan.robot.robust_force_design import design_force_jointly, frame_step, frame_steps
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.uncertainty.robust import Scenarios
 
@@ -62,6 +62,42 @@ def test_frame_step_keeps_every_linearised_constraint() -> None:
     np.testing.assert_allclose(frame_step(row, np.array([-4.0])), [0.0, -2.0, 0.0])
     clash = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
     assert frame_step(clash, np.array([-1.0, -1.0])) is None
+
+
+def test_frame_steps_are_the_working_set_steps() -> None:
+    """The batched step of many frames is each frame's least-norm step (the working set's),
+    constraints marked ``inf`` left out, and reports the same contradictory frames."""
+    rng = np.random.default_rng(1)
+    rows = rng.normal(size=(300, 12, 3)) + 2.0 * rng.normal(size=(300, 1, 3))
+    bounds = rng.normal(size=(300, 12)) + 0.3
+    bounds[rng.random(bounds.shape) < 0.25] = np.inf
+    rows[-1, :2], bounds[-1, :2] = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], -1.0
+    steps, solvable = frame_steps(rows, bounds)
+    assert not solvable[-1]
+    for i in range(rows.shape[0]):
+        use = np.isfinite(bounds[i])
+        one = frame_step(rows[i, use], bounds[i, use])
+        if one is None:
+            assert not solvable[i] or np.all(rows[i, use] @ steps[i] <= bounds[i, use] + 1e-8)
+            continue
+        assert solvable[i]
+        np.testing.assert_allclose(steps[i], one, atol=1e-8)
+
+
+def test_play_of_refined_plans_is_the_scenarios_solved_again() -> None:
+    """The outcome the joint design leaves for each refined plan is what solving every
+    scenario again under the plan's force gives."""
+    model = rp.build_model(PATIENT)
+    settings = _settings(robust={"scenarios": 3, "margin_N": 1.0, "force_design": "joint"})
+    scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
+    assert scenarios is not None
+    (result,) = evaluate_plans([small_plan()], model, settings, refine=scenarios.refiner)
+    assert isinstance(result, Evaluation) and len(scenarios._outcomes) == 1
+    (kept,) = scenarios.play([result])
+    (solved,) = scenarios._play([result])
+    np.testing.assert_allclose(kept.peak_shear_N, solved.peak_shear_N, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(kept.residual_N_m > 0.0, solved.residual_N_m > 0.0)
+    np.testing.assert_allclose(kept.violation, solved.violation, atol=1e-6)
 
 
 @pytest.mark.parametrize("k", [1, 3])

@@ -25,6 +25,7 @@ balance the torques is reported infeasible.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
@@ -73,6 +74,10 @@ class JointForceDesign:
     feasible : numpy.ndarray
         (N,) every constrained model within its target and balanced, and the force within the
         robot's maximum.
+    residual_N_m : numpy.ndarray
+        (M, N) unbalanced torque norm of each model (N·m).
+    reserve_N_m : numpy.ndarray
+        (M, N) largest reserve torque of each model (N·m).
     """
 
     nominal: ForceDesign
@@ -81,6 +86,8 @@ class JointForceDesign:
     constrained: np.ndarray
     targets_N: np.ndarray
     feasible: np.ndarray
+    residual_N_m: np.ndarray
+    reserve_N_m: np.ndarray
 
 
 def _shear(analysis: MotionAnalysis, solution: MuscleSolution, force: np.ndarray) -> np.ndarray:
@@ -124,6 +131,76 @@ def frame_step(rows: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
         if len(work) >= WORKING_SET or worst in work:
             return None
         work.append(worst)
+
+
+_EPS = float(np.finfo(float).eps)
+CANDIDATES = 8
+"""Most violated constraints of a frame whose active sets :func:`frame_steps` enumerates."""
+
+
+def frame_steps(rows: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-norm ΔF of many frames at once, ``rows[i] @ ΔF_i <= bounds[i]``.
+
+    The optimum of a least-norm problem in three unknowns is the least-norm solution of at most
+    three of its constraints held as equalities, with multipliers of the right sign, that keeps
+    all the others (its KKT conditions, sufficient for this convex problem).  The sets of one,
+    then two, then three of each frame's :data:`CANDIDATES` most violated constraints are solved
+    at once for the frames not yet solved (sets whose normals are dependent to working precision
+    are skipped, as in :func:`~rehabplan.online.correction.min_norm_step`); a frame whose
+    optimum needs a constraint outside its candidates is solved by :func:`frame_step`.
+
+    Parameters
+    ----------
+    rows : numpy.ndarray
+        (F, k, 3) linearised constraint normals of each frame (N/N).
+    bounds : numpy.ndarray
+        (F, k) right-hand sides (N); ``inf`` for a constraint that does not apply.
+
+    Returns
+    -------
+    steps : numpy.ndarray
+        (F, 3) each frame's step (N), zero where it has none.
+    solvable : numpy.ndarray
+        (F,) the frame has a step (its constraints do not contradict each other).
+    """
+    f, k = bounds.shape
+    c = min(CANDIDATES, k)
+    order = np.argsort(bounds, axis=1, kind="stable")[:, :c]
+    cand_rows = np.take_along_axis(rows, order[:, :, None], axis=1)
+    cand_bounds = np.take_along_axis(bounds, order, axis=1)
+    steps = np.zeros((f, 3))
+    solvable = np.zeros(f, dtype=bool)
+    for size in range(1, min(3, c) + 1):
+        todo = np.flatnonzero(~solvable)
+        if todo.size == 0:
+            break
+        sets = np.array(list(itertools.combinations(range(c), size)))  # (S, size)
+        a = cand_rows[todo][:, sets]  # (F', S, size, 3)
+        b = cand_bounds[todo][:, sets]  # (F', S, size)
+        gram = a @ a.swapaxes(-1, -2)
+        eig = np.linalg.eigvalsh(gram)
+        ok = np.all(np.isfinite(b), axis=-1) & (eig[..., 0] > size * _EPS * eig[..., -1])
+        safe = np.where(ok[..., None, None], gram, np.eye(size))
+        mult = np.linalg.solve(safe, np.where(ok[..., None], b, 0.0)[..., None])[..., 0]
+        ok &= np.all(mult <= 1e-12, axis=-1)
+        x = np.einsum("fsli,fsl->fsi", a, mult)  # (F', S, 3)
+        r, bound = rows[todo], bounds[todo]  # (F', k, 3), (F', k)
+        lhs = np.einsum("fki,fsi->fsk", r, x)
+        slack = 1e-9 * (
+            1.0 + np.einsum("fki,fsi->fsk", np.abs(r), np.abs(x)) + np.abs(bound)[:, None]
+        )
+        ok &= ~np.any(lhs > bound[:, None] + slack, axis=-1)
+        norm = np.where(ok, np.einsum("fsi,fsi->fs", x, x), np.inf)
+        pick = np.argmin(norm, axis=1)
+        found = np.isfinite(norm[np.arange(todo.size), pick])
+        steps[todo[found]] = x[np.flatnonzero(found), pick[found]]
+        solvable[todo[found]] = True
+    for i in np.flatnonzero(~solvable):
+        use = np.isfinite(bounds[i])
+        step = frame_step(rows[i, use], bounds[i, use])
+        if step is not None:
+            steps[i], solvable[i] = step, True
+    return steps, solvable
 
 
 def design_force_jointly(
@@ -199,24 +276,17 @@ def design_force_jointly(
     active = open_frames(np.flatnonzero(start.feasible))
     steps_left = np.full(n, max_steps)
     while active.size:
-        step = np.zeros((active.size, 3))
-        solvable = np.ones(active.size, dtype=bool)
         rows = np.zeros((m, active.size, 3))
         for k, (a, mm) in enumerate(models):
             sub = a.take(active)
             jac = shear_jacobian(sub, mm, _take(solutions[k], active))
             unit = shear[k, active] / np.maximum(size[k, active], 1e-12)[:, None]
             rows[k] = np.einsum("ni,nij->nj", unit, jac)
-        bounds = AIM * targets[:, None] - size[:, active]
-        for i, frame in enumerate(active):
-            use = np.flatnonzero(mask[:, frame])
-            delta = frame_step(rows[use, i], bounds[use, i])
-            if delta is None:
-                solvable[i] = False
-                continue
-            length = float(np.linalg.norm(delta))
-            cap = min(1.0, NEWTON_MAX_STEP_N / length) if length > 0.0 else 1.0
-            step[i] = delta * cap * scale[frame]
+        bounds = np.where(mask[:, active], AIM * targets[:, None] - size[:, active], np.inf)
+        delta, solvable = frame_steps(rows.transpose(1, 0, 2), bounds.T)
+        length = np.linalg.norm(delta, axis=1)
+        cap = np.minimum(1.0, NEWTON_MAX_STEP_N / np.where(length > 0.0, length, 1.0))
+        step = delta * (cap * scale[active])[:, None]
         trial = force[active] + step
         trial_solutions = [
             solve_muscles(a.take(active), mm, trial, start=solutions[k].multipliers[active])
@@ -268,7 +338,9 @@ def design_force_jointly(
         force_margin_N=force_margin,
         feasible=nominal_ok,
     )
-    return JointForceDesign(nominal, size, balanced, mask, targets, feasible)
+    residual = np.stack([np.linalg.norm(s.residual_torque, axis=1) for s in solutions])
+    reserve = np.stack([np.abs(s.reserve_torque).max(axis=1) for s in solutions])
+    return JointForceDesign(nominal, size, balanced, mask, targets, feasible, residual, reserve)
 
 
 def put_design(design: ForceDesign, rows: np.ndarray, part: ForceDesign) -> ForceDesign:

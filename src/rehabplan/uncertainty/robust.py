@@ -18,9 +18,10 @@ nominal constraints first.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,7 +32,12 @@ from rehabplan.model.analysis import MotionAnalysis
 from rehabplan.model.leg import LegModel
 from rehabplan.robot.force_design import ForceDesign
 from rehabplan.robot.muscle_solve import MuscleModel, MuscleSolution, solve_muscles
-from rehabplan.robot.robust_force_design import Selector, design_force_jointly, put_design
+from rehabplan.robot.robust_force_design import (
+    JointForceDesign,
+    Selector,
+    design_force_jointly,
+    put_design,
+)
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
 
@@ -94,6 +100,10 @@ class Scenarios:
     nominal_target_N: float = 0.0
     max_force_N: float = 0.0
     max_steps: int = 30
+    _outcomes: dict[bytes, ScenarioOutcome] = field(default_factory=dict, repr=False)
+    """The scenario outcomes of the plans of the last :meth:`refine`, by :func:`_motion_key`
+    (the joint design ends with every scenario solved under the plan's force, which
+    :meth:`play` would otherwise solve again)."""
 
     @classmethod
     def build(
@@ -165,6 +175,7 @@ class Scenarios:
         :meth:`order_violation` checks).  Only plans the nominal design keeps feasible on
         every frame are corrected (the others stay nominally infeasible whatever the force of
         their feasible frames, and are never played on the scenarios)."""
+        self._outcomes.clear()
         plans = design.feasible.reshape(-1, frames).all(axis=1)
         if not plans.any():
             return design
@@ -189,7 +200,30 @@ class Scenarios:
             max_force_N=self.max_force_N,
             max_steps=self.max_steps,
         )
+        self._keep_outcomes(analysis, joint, frames)
         return joint.nominal
+
+    def _keep_outcomes(
+        self, analysis: MotionAnalysis, joint: JointForceDesign, frames: int
+    ) -> None:
+        """Remember each refined plan's scenario outcome under its joint force, for :meth:`play`."""
+        plans = joint.shear_N.shape[1] // frames
+        residual = np.where(
+            joint.residual_N_m[1:] <= BALANCE_TOLERANCE_N_M, 0.0, joint.residual_N_m[1:]
+        )
+        peaks = [
+            v.reshape(len(self.contexts), plans, frames).max(axis=2)
+            for v in (joint.shear_N[1:], residual, joint.reserve_N_m[1:])
+        ]
+        violation = self._violation(*peaks)
+        for i in range(plans):
+            rows = slice(i * frames, (i + 1) * frames)
+            key = _motion_key(
+                analysis.q[rows], analysis.qd[rows], analysis.qdd[rows], joint.nominal.f_ext[rows]
+            )
+            self._outcomes[key] = ScenarioOutcome(
+                peaks[0][:, i].copy(), peaks[1][:, i].copy(), peaks[2][:, i].copy(), violation[:, i]
+            )
 
     def _selector(self, frames: int) -> Selector:
         """The constrained models of :meth:`refine`: the nominal one, and per plan the
@@ -229,7 +263,15 @@ class Scenarios:
         """Play each evaluated plan (motion and force fixed) on every scenario.
 
         One static optimisation per scenario covers the frames of all the plans; the scenarios
-        share the motion geometry (the sampler keeps the segment lengths)."""
+        share the motion geometry (the sampler keeps the segment lengths).  A plan whose joint
+        force the last :meth:`refine` designed keeps the outcome that design ended with."""
+        keys = [_motion_key(e.q, e.qd, e.qdd, e.f_ext) for e in evaluations]
+        fresh = [e for e, key in zip(evaluations, keys, strict=True) if key not in self._outcomes]
+        played = iter(self._play(fresh))
+        return [self._outcomes[key] if key in self._outcomes else next(played) for key in keys]
+
+    def _play(self, evaluations: Sequence[Evaluation]) -> list[ScenarioOutcome]:
+        """:meth:`play`, every plan solved on every scenario."""
         if not evaluations:
             return []
         sizes = [e.q.shape[0] for e in evaluations]
@@ -294,3 +336,12 @@ class Scenarios:
             "nominal_peak_shear_N": nominal_peak,
             "nominal_shear_margin_N": self.shear_limit_N - nominal_peak,
         }
+
+
+def _motion_key(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, f_ext: np.ndarray) -> bytes:
+    """Digest of a plan's sampled motion and robot force (what its scenario outcome depends
+    on besides the scenarios)."""
+    digest = hashlib.blake2b(digest_size=16)
+    for array in (q, qd, qdd, f_ext):
+        digest.update(np.ascontiguousarray(array, dtype=float).tobytes())
+    return digest.digest()
