@@ -7,7 +7,7 @@ with ``[robust] scenarios = K`` (``--scenarios``, default 16; all K must keep th
 scaled by ``--scale`` (1: as packaged).  Reports both design times, E
 and η, the robust record of ``program.json``, and certifies each program that was found on
 ``--samples`` (default 1,000) sampled patients of seed 0 (stream 0: independent of the
-scenarios' stream 1).  Writes ``benchmarks/results/robust.md`` (``--out`` to change) and prints
+scenarios' stream 1); ``--keep DIR`` keeps the program folders.  Writes ``benchmarks/results/robust.md`` (``--out`` to change) and prints
 it.
 """
 
@@ -154,7 +154,8 @@ def main(args: argparse.Namespace) -> str:
         if found is not None:
             certs.append(("robust", found, args.samples))
         for name, program, n in certs:
-            record, seconds = _certify(program, n, Path(tmp) / name)
+            folder = Path(tmp) / name if args.keep is None else args.keep / name
+            record, seconds = _certify(program, n, folder)
             rows.append(_cert_line(name, record, seconds))
     d = nominal.designed.indices
     lines = [
@@ -229,4 +230,5 @@ if __name__ == "__main__":
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--nominal-samples", type=int, default=200)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--keep", type=Path, help="folder to keep the programs in")
     print(main(parser.parse_args()))
