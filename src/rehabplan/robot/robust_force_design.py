@@ -10,11 +10,13 @@ exceeds its target, by Newton steps on the stacked linearised constraints:
     min ‖ΔF‖  subject to  (s_k / ‖s_k‖) · J_k ΔF ≤ 0.99 · target_k − ‖s_k‖  for every constrained k,
 
 s_k the model's knee shear vector and J_k its Jacobian with respect to the robot force, muscles'
-response included (:func:`~rehabplan.robot.force_design.shear_jacobian`).  The small QP is solved
-by :func:`~rehabplan.online.correction.min_norm_step` on a working set: the three constraints
-violated most, then the most violated of the others added one at a time until the step keeps
-every linearised constraint (at most :data:`WORKING_SET` of them; a frame whose constraints
-contradict each other to first order fails).  The step is capped at
+response included (:func:`~rehabplan.robot.force_design.shear_jacobian`).  The small QPs of all
+open frames are solved at once (:func:`frame_steps`: the active sets of one to three of each
+frame's most violated constraints, KKT-checked); a frame whose optimum needs another constraint
+is solved by :func:`frame_step`, :func:`~rehabplan.online.correction.min_norm_step` on a working
+set: the three constraints violated most, then the most violated of the others added one at a
+time until the step keeps every linearised constraint (at most :data:`WORKING_SET` of them; a
+frame whose constraints contradict each other to first order fails).  The step is capped at
 :data:`~rehabplan.robot.force_design.NEWTON_MAX_STEP_N`; every model's static optimisation is
 then solved again exactly under the trial force, and the step is kept only if it lowers the worst
 constrained excess by a tenth, keeps the force within the robot's maximum and every constrained
