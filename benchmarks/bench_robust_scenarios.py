@@ -91,6 +91,33 @@ def _peak(peaks: np.ndarray, q: float) -> str:
     return "∞" if not np.isfinite(value) else f"{value:.1f}"
 
 
+def _adjusted_r2(x: np.ndarray, y: np.ndarray) -> float:
+    """Adjusted R² of the least-squares fit of ``y`` on the columns of ``x`` (and a constant)."""
+    a = np.column_stack([np.ones(len(y)), x])
+    beta, *_ = np.linalg.lstsq(a, y, rcond=None)
+    r2 = 1.0 - np.var(y - a @ beta) / np.var(y)
+    return 1.0 - (1.0 - r2) * (len(y) - 1) / (len(y) - x.shape[1] - 1)
+
+
+def _drivers(z: np.ndarray, peaks: np.ndarray, limit: float) -> str:
+    """Which groups the patients' peak shear (N) depends on: adjusted R² of a linear model in
+    all draws and in each group's alone; and the exceeding patients' tendon and subject-strength
+    draws."""
+    finite = np.isfinite(peaks)
+    y = peaks[finite]
+    alone = ", ".join(f"{g} {_adjusted_r2(z[finite][:, SLICES[g]], y):.2f}" for g in GROUPS)
+    failing = ~finite | (peaks > limit)
+    t, u = SLICES["patellar_tendon"].start, SLICES["muscle_strength"].start
+    return (
+        f"Baseline, the patients' peak shear against their draws (linear least squares, adjusted "
+        f"R²): all draws {_adjusted_r2(z[finite], y):.2f}; each group alone: {alone}. Mean "
+        f"patellar-tendon draw of the exceeding patients {z[failing, t].mean():+.2f} against "
+        f"{z[~failing, t].mean():+.2f} for the others; subject strength "
+        f"{z[failing, u].mean():+.2f} against {z[~failing, u].mean():+.2f}; "
+        f"{int((~finite).sum())} of {len(peaks)} unbalanced (the others exceed by shear)."
+    )
+
+
 def main(args: argparse.Namespace) -> str:
     settings = settings_from_dict({})
     model = rp.build_model(PATIENT)
@@ -145,23 +172,7 @@ def main(args: argparse.Namespace) -> str:
             f"{np.linalg.norm(force, axis=1).mean():.1f} | {design_cpu:.1f} |"
         )
         if not variance:
-            finite = np.isfinite(peaks)
-            x = np.column_stack([np.ones(finite.sum()), z_new[finite]])
-            beta, *_ = np.linalg.lstsq(x, peaks[finite], rcond=None)
-            total = np.var(peaks[finite])
-            r2 = 1.0 - np.var(peaks[finite] - x @ beta) / total
-            shares = ", ".join(
-                f"{g} {np.sum(beta[1:][SLICES[g]] ** 2) / total:.2f}" for g in GROUPS
-            )
-            failing = ~finite | (peaks > limit)
-            t = SLICES["patellar_tendon"].start
-            variance = (
-                f"Baseline: a linear model of the patients' peak shear in their draws explains "
-                f"{r2:.2f} of its variance; shares of the variance by group: {shares}. Patellar-"
-                f"tendon draw of the exceeding patients {z_new[failing, t].mean():+.2f} on "
-                f"average against {z_new[~failing, t].mean():+.2f} for the others; "
-                f"{int((~finite).sum())} of {args.patients} unbalanced."
-            )
+            variance = _drivers(z_new, peaks, limit)
     common = np.logical_and.reduce(list(feasible.values()))
     common_rows = [
         f"| {name} | {bad[:, common].any(axis=1).mean():.3f} | {bad[:, common].mean():.4f} |"
