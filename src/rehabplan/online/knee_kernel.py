@@ -302,22 +302,25 @@ def solve_state(
 def force_slope(
     a, b, quad, lin, movable, delta, groups, n_muscles, demand_slope, reaction_slope, pull, axes
 ):
-    """(2, 3) derivative of the knee shear with respect to the robot's force (N/N) at group
-    excitations ``a`` (G,): implicit differentiation of the static optimisation on its active
-    set (see :meth:`~rehabplan.online.knee_model.KneeShearModel.slope`)."""
+    """(2, m) derivative of the knee shear with respect to ``m`` inputs at group excitations
+    ``a`` (G,): implicit differentiation of the static optimisation on its active set (see
+    :meth:`~rehabplan.online.knee_model.KneeShearModel.slope`).  ``demand_slope`` (7, m) and
+    ``reaction_slope`` (3, m) are the muscles' torque demand and the tibia's direct load per
+    unit of each input: the robot's force (m = 3, N/N) or a moment on the foot (N/(N·m))."""
     n_groups = a.size
+    inputs = demand_slope.shape[1]
     kappa = np.zeros(n_groups)
     for k in range(n_groups):
         if movable[k] and 0.0 < a[k] < 1.0:
             kappa[k] = 1.0 / max(2.0 * quad[k] * a[k] + lin[k], CURVATURE_FLOOR * quad[k])
-    d_excitation = np.empty((n_groups, 3))
+    d_excitation = np.empty((n_groups, inputs))
     active_set_response(
         b, kappa, np.ascontiguousarray(demand_slope), np.empty((N_DOF, N_DOF)),
-        np.empty(N_DOF), np.empty((N_DOF, 3)), d_excitation,
+        np.empty(N_DOF), np.empty((N_DOF, inputs)), d_excitation,
     )  # fmt: skip
-    out = np.zeros((2, 3))
-    for c in range(3):
-        reaction = np.empty(3)
+    out = np.zeros((2, inputs))
+    reaction = np.empty(3)
+    for c in range(inputs):
         for j in range(3):
             pulled = 0.0
             for i in range(n_muscles):
