@@ -3,7 +3,7 @@
 Designs the standard adult's program with the paper's settings (seed 1, the demo's; optimiser
 given as ``--optimizer``, default CMA-ES) twice in one run: nominal (the baseline) and robust
 with ``[robust] scenarios = K`` (``--scenarios``, default 16; all K must keep the limits unless
-``--quantile``) and a scenario shear margin ``--margin`` (N, default 0), the uncertainty spreads
+``--quantile``, or their mean + κ·SD shear must with ``--kappa``) and a scenario shear margin ``--margin`` (N, default 0), the uncertainty spreads
 scaled by ``--scale`` (1: as packaged).  Reports both design times, E
 and η, the robust record of ``program.json``, and certifies each program that was found on
 ``--samples`` (default 1,000) sampled patients of seed 0 (stream 0: independent of the
@@ -144,6 +144,7 @@ def main(args: argparse.Namespace) -> str:
         "margin_N": args.margin,
         "force_design": args.force_design,
     } | ({} if args.quantile is None else {"quantile": args.quantile})
+    robust |= {} if args.kappa is None else {"kappa": args.kappa}
     robust_settings = settings_from_dict(values | {"robust": robust})
     nominal, t_nominal, c_nominal, _ = _run(nominal_settings, args.optimizer)
     diagnosis = _diagnose(nominal, robust_settings)
@@ -167,6 +168,7 @@ def main(args: argparse.Namespace) -> str:
         f"spreads × {args.scale:g}; robust: K = {args.scenarios} scenarios (stream 1 of seed "
         f"{SEED}), margin {args.margin:g} N, force designed `{args.force_design}`, "
         + ("all required" if args.quantile is None else f"quantile {args.quantile:g}")
+        + ("" if args.kappa is None else f", constrained together as mean + {args.kappa:g}·SD")
         + f"; certificates on independent samples (seed {CERT_SEED}, stream 0).",
         "",
         "| design | wall time (s) | CPU time (s) | E (N·s) | η | peak nominal shear (N) |",
@@ -186,7 +188,13 @@ def main(args: argparse.Namespace) -> str:
             f"{100.0 * (r.E - d.E) / abs(d.E):+.1f} %, η {d.eta:.3f} → {r.eta:.3f}.",
             f"Scenarios feasible: {record['scenarios_feasible']} of {record['scenarios']} "
             f"(required {record['required']}); required-order peak shear "
-            f"{record['required_peak_shear_N']:.2f} N; nominal shear margin "
+            f"{record['required_peak_shear_N']:.2f} N; "
+            + (
+                ""
+                if record.get("spread_peak_shear_N") is None
+                else f"peak mean + κ·SD shear {record['spread_peak_shear_N']:.2f} N; "
+            )
+            + "nominal shear margin "
             f"{record['nominal_shear_margin_N']:.2f} N (`search.robust` in program.json).",
         ]
     else:
@@ -225,6 +233,7 @@ if __name__ == "__main__":
     parser.add_argument("--scale", type=float, default=1.0)
     parser.add_argument("--quantile", type=float)
     parser.add_argument("--scenarios", type=int, default=16)
+    parser.add_argument("--kappa", type=float, help="[robust] kappa (unset: each scenario)")
     parser.add_argument("--margin", type=float, default=0.0)
     parser.add_argument("--force-design", default="joint", choices=["nominal", "joint"])
     parser.add_argument("--samples", type=int, default=1000)

@@ -60,8 +60,11 @@ DRIVING = ("muscle_strength", "moment_arms", "patellar_tendon")
 choices."""
 
 
-def _choices(size: int) -> list[tuple[str, np.ndarray, float]]:
-    """(name, scenario draws (K, size), margin N) of each choice; the first is the baseline."""
+def _choices(
+    size: int, kappas: list[float], spread_k: list[int], margins: list[float]
+) -> list[tuple[str, np.ndarray, float, float | None]]:
+    """(name, scenario draws (K, size), margin N, κ or ``None``) of each choice; the first is
+    the baseline."""
     base = draw(1, 16, size, stream=1)
     driving = np.zeros(size, dtype=bool)
     for g in DRIVING:
@@ -73,15 +76,22 @@ def _choices(size: int) -> list[tuple[str, np.ndarray, float]]:
         return z
 
     half = draw(1, 8, size, stream=1)
+    spread = [
+        (f"K = {k}, mean + {kappa:g}·SD, margin {m:g} N", draw(1, k, size, stream=1), m, kappa)
+        for k in spread_k
+        for kappa in kappas
+        for m in margins
+    ]
     return [
-        ("random K = 16, margin 4 N (baseline)", base, 4.0),
-        ("random K = 16, margin 0", base, 0.0),
-        ("random K = 16, margin 8 N", base, 8.0),
-        ("antithetic K = 16 (8 pairs ±z), margin 4 N", np.vstack([half, -half]), 4.0),
-        ("K = 16, driving groups' draws × 1.25, margin 4 N", inflated(1.25), 4.0),
-        ("K = 16, driving groups' draws × 1.5, margin 4 N", inflated(1.5), 4.0),
-        ("random K = 32, margin 4 N", draw(1, 32, size, stream=1), 4.0),
-        ("random K = 64, margin 4 N", draw(1, 64, size, stream=1), 4.0),
+        ("random K = 16, margin 4 N (baseline)", base, 4.0, None),
+        ("random K = 16, margin 0", base, 0.0, None),
+        ("random K = 16, margin 8 N", base, 8.0, None),
+        ("antithetic K = 16 (8 pairs ±z), margin 4 N", np.vstack([half, -half]), 4.0, None),
+        ("K = 16, driving groups' draws × 1.25, margin 4 N", inflated(1.25), 4.0, None),
+        ("K = 16, driving groups' draws × 1.5, margin 4 N", inflated(1.5), 4.0, None),
+        ("random K = 32, margin 4 N", draw(1, 32, size, stream=1), 4.0, None),
+        ("random K = 64, margin 4 N", draw(1, 64, size, stream=1), 4.0, None),
+        *spread,
     ]
 
 
@@ -138,7 +148,10 @@ def main(args: argparse.Namespace) -> str:
     n = e.q.shape[0]
     rows, exceed, feasible = [], {}, {}
     variance = ""
-    for name, z, margin in _choices(spread.size):
+    choices = _choices(spread.size, args.kappa, args.spread_k, args.spread_margin)
+    if args.only_spread:
+        choices = [choices[0], *(c for c in choices if c[3] is not None)]
+    for name, z, margin, kappa in choices:
         cpu = time.process_time()
         models = [analysed(model)] + [analysed(perturbed_model(model, spread, r)) for r in z]
         targets = np.array([nominal_target] + [limit - margin] * len(z))
@@ -149,6 +162,7 @@ def main(args: argparse.Namespace) -> str:
             targets,
             limit,
             max_force_N=s.robot.max_force_N,
+            kappa=kappa,
         )
         design_cpu = time.process_time() - cpu
         force, ok = joint.nominal.f_ext, joint.feasible
@@ -211,5 +225,9 @@ def main(args: argparse.Namespace) -> str:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--patients", type=int, default=500)
+    parser.add_argument("--kappa", type=float, nargs="*", default=[2.0, 3.0])
+    parser.add_argument("--spread-margin", type=float, nargs="*", default=[0.0])
+    parser.add_argument("--spread-k", type=int, nargs="*", default=[16])
+    parser.add_argument("--only-spread", action="store_true", help="skip the K-scenario choices")
     parser.add_argument("--out", type=Path, default=RESULTS)
     print(main(parser.parse_args()))

@@ -23,7 +23,13 @@ from rehabplan.evaluation.records import Evaluation
 from rehabplan.io.outputs import write_program_outputs
 from rehabplan.io.program_folder import load_design
 from rehabplan.robot.muscle_solve import solve_muscles
-from rehabplan.robot.robust_force_design import design_force_jointly, frame_step, frame_steps
+from rehabplan.robot.robust_force_design import (
+    design_force_jointly,
+    frame_step,
+    frame_steps,
+    spread_gradient,
+    spread_shear,
+)
 from rehabplan.settings import Settings, settings_from_dict
 from rehabplan.uncertainty.robust import Scenarios
 
@@ -236,3 +242,93 @@ def test_cli_design_with_bad_force_design_exits_2(
     assert main(["design", "--settings", str(toml), "--out", str(out)]) == 2
     assert "robust.force_design" in capsys.readouterr().err.replace("\n", "")
     assert not out.exists()
+
+
+def test_spread_gradient_is_the_derivative_of_the_spread_bound() -> None:
+    """``spread_gradient`` is the force derivative of ``mean + κ·SD`` (finite differences on
+    scenarios whose shear vectors are affine in the force), and the bound is never below the
+    scenarios' mean, growing with κ."""
+    rng = np.random.default_rng(2)
+    k, n = 6, 20
+    offset, slope = rng.normal(size=(k, n, 3)) * 10.0, rng.normal(size=(k, n, 3, 3))
+    force = rng.normal(size=(n, 3))
+
+    def sizes(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shear = offset + np.einsum("knij,nj->kni", slope, f)
+        size = np.linalg.norm(shear, axis=2)
+        rows = np.einsum("kni,knij->knj", shear / size[:, :, None], slope)
+        return size, rows
+
+    size, rows = sizes(force)
+    for kappa in (0.0, 1.5, 3.0):
+        gradient = spread_gradient(size, rows, kappa)
+        for j in range(3):
+            h = np.zeros(3)
+            h[j] = 1e-6
+            up = spread_shear(sizes(force + h)[0], kappa)
+            down = spread_shear(sizes(force - h)[0], kappa)
+            np.testing.assert_allclose(gradient[:, j], (up - down) / 2e-6, rtol=1e-5, atol=1e-6)
+        assert np.all(spread_shear(size, kappa) >= size.mean(axis=0) - 1e-12)
+    assert np.all(spread_shear(size, 3.0) >= spread_shear(size, 1.5))
+
+
+@pytest.mark.parametrize(
+    ("robust", "field"),
+    [
+        ({"scenarios": 4, "kappa": -1.0}, "robust.kappa"),
+        ({"scenarios": 1, "kappa": 2.0}, "robust"),
+        ({"scenarios": 4, "kappa": 2.0, "quantile": 0.5}, "robust"),
+    ],
+)
+def test_bad_kappa_settings_name_the_field(robust: dict, field: str) -> None:
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        settings_from_dict({"robust": robust})
+
+
+def test_joint_spread_design_keeps_the_bound_where_feasible() -> None:
+    """Packaged spreads, ``[robust] kappa``: at every frame the joint design reports feasible,
+    every scenario solved again under the joint force balances, the scenarios' mean + κ·SD
+    keeps the target and the nominal model its own (the robust constraint is at least as
+    strict as the nominal one); the same seed gives the same force."""
+    model = rp.build_model(PATIENT)
+    settings = _settings(robust={"scenarios": 4, "kappa": 1.0, "force_design": "joint"})
+    nominal = _evaluate(_settings(), None)
+    assert nominal.design is not None
+    forces = []
+    for _ in range(2):
+        scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
+        assert scenarios is not None and scenarios.kappa == 1.0
+        refined = _evaluate(settings, scenarios)
+        forces.append(refined.f_ext)
+    np.testing.assert_array_equal(forces[0], forces[1])
+    analyses = list(scenarios.analyses(nominal.q, nominal.qd, nominal.qdd))
+    context = Context.build(model, settings, least_squares=False)
+    s = settings
+    analysis = model.analyse(
+        nominal.q,
+        nominal.qd,
+        nominal.qdd,
+        coriolis=s.exercise.coriolis,
+        axis=s.knee.compression_axis,
+    )
+    limit = s.limits.knee_shear_N
+    joint = design_force_jointly(
+        [(analysis, context.muscles), *analyses],
+        nominal.design,
+        np.ones((5, nominal.q.shape[0]), dtype=bool),
+        np.array([scenarios.nominal_target_N] + [limit] * 4),
+        limit,
+        max_force_N=s.robot.max_force_N,
+        kappa=1.0,
+    )
+    assert joint.feasible.any()
+    frames = np.flatnonzero(joint.feasible)
+    force = joint.nominal.f_ext[frames]
+    shear = []
+    for a, muscles in analyses:
+        sub = a.take(frames)
+        solution = solve_muscles(sub, muscles, force)
+        assert np.all(np.linalg.norm(solution.residual_torque, axis=1) <= 1e-6)
+        shear.append(sub.knee_load(solution.forces, force).shear_magnitude_N)
+    assert np.all(spread_shear(np.array(shear), 1.0) <= limit + 1e-6)
+    assert np.all(joint.nominal.knee.shear_magnitude_N[frames] <= scenarios.nominal_target_N + 1e-6)

@@ -375,6 +375,11 @@ class RobustSettings(Record):
     peak shear must stay under ``knee_shear_N − margin_N``.  K scenarios bound a new patient's
     exceedance only by about 1/(K + 1) when the worst sits at the limit; the margin buys the
     rest (docs/method.md §21)."""
+    kappa: Finite | None = Field(None, ge=0.0, le=10.0)
+    """Constrain the scenarios together instead of one by one: at every frame the mean of their
+    knee shear plus ``kappa`` standard deviations must keep ``knee_shear_N − margin_N`` (every
+    scenario must still balance the torques); needs scenarios ≥ 2, excludes quantile.  Unset:
+    each required scenario's own shear is constrained (docs/method.md §21)."""
     force_design: Literal["nominal", "joint"] = "nominal"
     """How the robot force of a plan is designed: ``"nominal"`` on the nominal model only (the
     scenarios just check it), ``"joint"`` for the nominal model and the required scenarios at
@@ -388,6 +393,10 @@ class RobustSettings(Record):
             raise ValueError("force_design = 'joint' needs scenarios ≥ 1")
         if self.margin_N > 0.0 and self.scenarios == 0:
             raise ValueError("margin_N needs scenarios ≥ 1")
+        if self.kappa is not None and self.scenarios < 2:
+            raise ValueError("kappa needs scenarios ≥ 2 (a standard deviation)")
+        if self.kappa is not None and self.quantile is not None:
+            raise ValueError("kappa and quantile exclude each other (kappa constrains all K)")
         return self
 
 

@@ -51,6 +51,11 @@ WORKING_SET = 8
 """Most linearised constraints one frame's step is solved on (the QP is in 3 unknowns)."""
 BACKTRACKS = 3
 """Halvings of a rejected joint step before its frame fails."""
+SPREAD_BACKTRACKS = 1
+"""Halvings of a rejected step on the smooth ``mean + κ·SD`` bound (``kappa``): on the
+benchmark's fixed motion (benchmarks/results/robust_scenarios.md) 3 → 1 halvings cut the joint
+design's frame iterations by 30 % and lose 2 of 68 feasible frames, with the same exceedance on
+new patients."""
 BALANCE_TOLERANCE_N_M = 1e-6
 """Unbalanced torque norm below which a frame counts as balanced (N·m)."""
 AIM = 0.99
@@ -102,6 +107,50 @@ def _shear(analysis: MotionAnalysis, solution: MuscleSolution, force: np.ndarray
 
 def _balanced(solution: MuscleSolution) -> np.ndarray:
     return np.linalg.norm(solution.residual_torque, axis=1) <= BALANCE_TOLERANCE_N_M
+
+
+def spread_shear(sizes: np.ndarray, kappa: float) -> np.ndarray:
+    """``mean + kappa · SD`` of the scenarios' shear at each frame.
+
+    Parameters
+    ----------
+    sizes : numpy.ndarray
+        (K, n) knee shear magnitude of each of K ≥ 2 scenarios (N).
+    kappa : float
+        Standard deviations above the mean (the sample SD, K − 1 degrees of freedom).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) the bound (N).
+    """
+    return sizes.mean(axis=0) + kappa * sizes.std(axis=0, ddof=1)
+
+
+def spread_gradient(sizes: np.ndarray, rows: np.ndarray, kappa: float) -> np.ndarray:
+    """Gradient of :func:`spread_shear` with respect to the robot force.
+
+    Parameters
+    ----------
+    sizes : numpy.ndarray
+        (K, n) the scenarios' shear magnitudes (N).
+    rows : numpy.ndarray
+        (K, n, 3) gradient of each magnitude with respect to the force (N/N).
+    kappa : float
+        As in :func:`spread_shear`.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 3) the bound's gradient (N/N); where every scenario has the same shear (SD 0) the
+        mean's alone.
+    """
+    k = sizes.shape[0]
+    mean_row = rows.mean(axis=0)
+    deviation = sizes - sizes.mean(axis=0)
+    sd = sizes.std(axis=0, ddof=1)
+    sd_row = np.einsum("kn,knj->nj", deviation, rows - mean_row) / (k - 1)
+    return mean_row + kappa * sd_row / np.where(sd > 0.0, sd, np.inf)[:, None]
 
 
 def frame_step(rows: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
@@ -214,6 +263,8 @@ def design_force_jointly(
     *,
     max_force_N: float,
     max_steps: int = 30,
+    kappa: float | None = None,
+    plans: np.ndarray | None = None,
 ) -> JointForceDesign:
     """Correct the force of ``start`` until every constrained model keeps its shear target.
 
@@ -236,6 +287,17 @@ def design_force_jointly(
         Largest force the robot may apply (N).
     max_steps : int
         Joint steps per frame, at most.
+    kappa : float, optional
+        When given, the scenarios (rows 1 on) are constrained together, not one by one: at each
+        frame their :func:`spread_shear` ``mean + kappa · SD`` must keep the smallest of their
+        targets (every scenario must still balance the torques; ``constrained`` then only says
+        which scenarios' balance is required).  Needs at least two scenarios.
+    plans : numpy.ndarray, optional
+        With ``kappa``: (N,) the plan of each frame.  A plan with a failed frame cannot become
+        feasible; its other frames stop as soon as their worst excess is at most that failed
+        frame's (an accepted step only lowers a frame's worst excess, so the plan's largest
+        excess, what its robust violation measures, is already fixed), and at once where a
+        scenario cannot balance the torques.
 
     Returns
     -------
@@ -249,6 +311,8 @@ def design_force_jointly(
         raise ConfigError(f"targets_N: must be in (0, {shear_limit_N:g}] N")
     if max_steps < 1:
         raise ConfigError(f"max_steps: must be >= 1, got {max_steps!r}")
+    if kappa is not None and not (np.isfinite(kappa) and kappa >= 0.0 and m >= 3):
+        raise ConfigError(f"kappa: must be finite, >= 0 and with >= 2 scenarios, got {kappa!r}")
     force = start.f_ext.copy()
     solutions = [start.muscles] + [
         solve_muscles(a, mm, force, trajectory=True) for a, mm in models[1:]
@@ -267,15 +331,43 @@ def design_force_jointly(
     scale = np.ones(n)
     changed = np.zeros(n, dtype=bool)
 
+    spread_target = float(targets[1:].min()) if kappa is not None else np.inf
+
+    def excesses(frames: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+        """(C, n') each constraint's shear above its target at ``frames``."""
+        if kappa is None:
+            return np.where(mask[:, frames], sizes - targets[:, None], -np.inf)
+        spread = spread_shear(sizes[1:], kappa)
+        return np.stack([sizes[0] - targets[0], spread - spread_target])
+
     def worst_excess(frames: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-        excess = np.where(mask[:, frames], sizes - targets[:, None], -np.inf)
-        return excess.max(axis=0)
+        return excesses(frames, sizes).max(axis=0)
 
     def open_frames(frames: np.ndarray) -> np.ndarray:
         ok = np.all(balanced[:, frames] | ~mask[:, frames], axis=0)
         return frames[ok & (worst_excess(frames, size[:, frames]) > tolerance)]
 
-    active = open_frames(np.flatnonzero(start.feasible))
+    halvings = BACKTRACKS if kappa is None else SPREAD_BACKTRACKS
+    group = np.zeros(n, dtype=int) if plans is None or kappa is None else np.asarray(plans)
+    failed = np.full(int(group.max(initial=0)) + 1, -np.inf)  # each plan's worst failed excess
+
+    def fail(frames: np.ndarray) -> None:
+        if plans is None or kappa is None:
+            return
+        ok = np.all(balanced[:, frames] | ~mask[:, frames], axis=0)
+        excess = np.where(ok, worst_excess(frames, size[:, frames]), np.inf)
+        np.maximum.at(failed, group[frames], excess)
+
+    def still_open(frames: np.ndarray) -> np.ndarray:
+        frames = open_frames(frames)
+        return frames[worst_excess(frames, size[:, frames]) > failed[group[frames]]]
+
+    first = np.flatnonzero(start.feasible)
+    active = open_frames(first)
+    fail(
+        np.setdiff1d(first, active)[~np.all(balanced | ~mask, axis=0)[np.setdiff1d(first, active)]]
+    )
+    active = still_open(active)
     steps_left = np.full(n, max_steps)
     while active.size:
         rows = np.zeros((m, active.size, 3))
@@ -284,7 +376,10 @@ def design_force_jointly(
             jac = shear_jacobian(sub, mm, _take(solutions[k], active))
             unit = shear[k, active] / np.maximum(size[k, active], 1e-12)[:, None]
             rows[k] = np.einsum("ni,nij->nj", unit, jac)
-        bounds = np.where(mask[:, active], AIM * targets[:, None] - size[:, active], np.inf)
+        if kappa is not None:
+            rows = np.stack([rows[0], spread_gradient(size[1:, active], rows[1:], kappa)])
+        limits = targets[:, None] if kappa is None else np.array([[targets[0]], [spread_target]])
+        bounds = AIM * limits - (excesses(active, size[:, active]) + limits)  # inf: free
         delta, solvable = frame_steps(rows.transpose(1, 0, 2), bounds.T)
         length = np.linalg.norm(delta, axis=1)
         cap = np.minimum(1.0, NEWTON_MAX_STEP_N / np.where(length > 0.0, length, 1.0))
@@ -318,8 +413,10 @@ def design_force_jointly(
         iterations[active] += 1
         steps_left[active] -= 1
         scale[active[~better]] *= 0.5
-        done = ~solvable | (steps_left[active] <= 0) | (scale[active] < 0.5**BACKTRACKS)
-        active = open_frames(active[~done])
+        done = ~solvable | (steps_left[active] <= 0) | (scale[active] < 0.5**halvings)
+        left = open_frames(active[done])
+        fail(np.union1d(left, active[done][~np.all(balanced | ~mask, axis=0)[active[done]]]))
+        active = still_open(active[~done])
     nominal_knee = models[0][0].knee_load(solutions[0].forces, force)
     force_margin = max_force_N - np.linalg.norm(force, axis=1)
     nominal_ok = (
@@ -328,7 +425,11 @@ def design_force_jointly(
         & balanced[0]
     )
     feasible = nominal_ok & start.feasible
-    feasible &= np.all((balanced & (size <= targets[:, None] + tolerance)) | ~mask, axis=0)
+    if kappa is None:
+        feasible &= np.all((balanced & (size <= targets[:, None] + tolerance)) | ~mask, axis=0)
+    else:
+        feasible &= np.all(balanced | ~mask, axis=0)
+        feasible &= spread_shear(size[1:], kappa) <= spread_target + tolerance
     method = np.where(changed, Method.EXACT, start.method)
     nominal = ForceDesign(
         f_ext=force,

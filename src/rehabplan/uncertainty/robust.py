@@ -37,6 +37,7 @@ from rehabplan.robot.robust_force_design import (
     Selector,
     design_force_jointly,
     put_design,
+    spread_shear,
 )
 from rehabplan.settings import Settings
 from rehabplan.uncertainty.sampling import draw, perturbed_model, spreads
@@ -64,13 +65,21 @@ class ScenarioOutcome:
     reserve_N_m : numpy.ndarray
         (K,) largest reserve torque (N·m).
     violation : numpy.ndarray
-        (K,) normalised violation of each scenario (0: every limit kept).
+        (K,) normalised violation of each scenario (0: every limit kept); with ``[robust]
+        kappa`` its unbalanced and reserve torques only (the shear is constrained together).
+    spread_peak_N : float
+        Peak over the frames of the scenarios' ``mean + kappa · SD`` knee shear
+        (:func:`~rehabplan.robot.robust_force_design.spread_shear`, N); NaN without ``kappa``.
+    spread_violation : float
+        Normalised excess of ``spread_peak_N`` over ``limit − margin_N`` (0 without ``kappa``).
     """
 
     peak_shear_N: np.ndarray
     residual_N_m: np.ndarray
     reserve_N_m: np.ndarray
     violation: np.ndarray
+    spread_peak_N: float = math.nan
+    spread_violation: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,6 +98,9 @@ class Scenarios:
         Bound on each reserve torque (N·m).
     margin_N : float
         Room below the shear limit the scenarios must keep (N), ``[robust] margin_N``.
+    kappa : float or None
+        ``[robust] kappa``: the scenarios' shear constrained as ``mean + kappa · SD`` per frame
+        (``None``: each required scenario's own peak).
     """
 
     contexts: tuple[Context, ...]
@@ -96,6 +108,7 @@ class Scenarios:
     shear_limit_N: float
     reserve_max_N_m: float
     margin_N: float = 0.0
+    kappa: float | None = None
     force_design: str = "nominal"
     nominal_target_N: float = 0.0
     max_force_N: float = 0.0
@@ -133,6 +146,7 @@ class Scenarios:
             limit,
             settings.muscles.reserve_max_N_m,
             robust.margin_N,
+            robust.kappa,
             robust.force_design,
             limit - settings.robot.shear_margin_N - settings.robot.online_margin_N,
             settings.robot.max_force_N,
@@ -199,6 +213,8 @@ class Scenarios:
             self.shear_limit_N,
             max_force_N=self.max_force_N,
             max_steps=self.max_steps,
+            kappa=self.kappa,
+            plans=np.arange(analysis.q.shape[0]) // frames,
         )
         self._keep_outcomes(analysis, joint, frames)
         return joint.nominal
@@ -215,14 +231,19 @@ class Scenarios:
             v.reshape(len(self.contexts), plans, frames).max(axis=2)
             for v in (joint.shear_N[1:], residual, joint.reserve_N_m[1:])
         ]
+        spread = self._spread_peaks(joint.shear_N[1:], np.arange(frames, plans * frames, frames))
         violation = self._violation(*peaks)
         for i in range(plans):
             rows = slice(i * frames, (i + 1) * frames)
             key = _motion_key(
                 analysis.q[rows], analysis.qd[rows], analysis.qdd[rows], joint.nominal.f_ext[rows]
             )
-            self._outcomes[key] = ScenarioOutcome(
-                peaks[0][:, i].copy(), peaks[1][:, i].copy(), peaks[2][:, i].copy(), violation[:, i]
+            self._outcomes[key] = self._outcome(
+                peaks[0][:, i].copy(),
+                peaks[1][:, i].copy(),
+                peaks[2][:, i].copy(),
+                violation[:, i],
+                spread[i],
             )
 
     def _selector(self, frames: int) -> Selector:
@@ -251,13 +272,40 @@ class Scenarios:
     def _violation(
         self, shear: np.ndarray, residual: np.ndarray, reserve: np.ndarray
     ) -> np.ndarray:
-        """Normalised violation of peak shears, unbalanced torques and reserve torques."""
-        target = self.shear_limit_N - self.margin_N
-        return (
-            np.maximum(0.0, shear - target) / self.shear_limit_N
-            + residual / TORQUE_SCALE_N_M
+        """Normalised violation of peak shears (not with :attr:`kappa`), unbalanced torques and
+        reserve torques."""
+        torques = (
+            residual / TORQUE_SCALE_N_M
             + np.maximum(0.0, reserve - self.reserve_max_N_m) / TORQUE_SCALE_N_M
         )
+        if self.kappa is not None:
+            return torques
+        target = self.shear_limit_N - self.margin_N
+        return np.maximum(0.0, shear - target) / self.shear_limit_N + torques
+
+    def _spread_peaks(self, shear: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """(P,) each plan's peak :func:`spread_shear` over its frames (NaN without
+        :attr:`kappa`), from every scenario's shear (K, frames of all plans) (N) and the
+        plans' ends (P − 1,) in those frames."""
+        if self.kappa is None:
+            return np.full(len(ends) + 1, math.nan)
+        per_frame = spread_shear(shear, self.kappa)
+        return np.array([v.max() for v in np.split(per_frame, ends)])
+
+    def _outcome(
+        self,
+        shear: np.ndarray,
+        residual: np.ndarray,
+        reserve: np.ndarray,
+        violation: np.ndarray,
+        spread_peak: float,
+    ) -> ScenarioOutcome:
+        """One plan's outcome, with its :attr:`kappa` constraint's excess."""
+        excess = 0.0
+        if self.kappa is not None:
+            target = self.shear_limit_N - self.margin_N
+            excess = max(0.0, float(spread_peak) - target) / self.shear_limit_N
+        return ScenarioOutcome(shear, residual, reserve, violation, float(spread_peak), excess)
 
     def play(self, evaluations: Sequence[Evaluation]) -> list[ScenarioOutcome]:
         """Play each evaluated plan (motion and force fixed) on every scenario.
@@ -280,9 +328,11 @@ class Scenarios:
         f_ext = np.vstack([e.f_ext for e in evaluations])
         k, p = len(self.contexts), len(evaluations)
         shear, residual, reserve = np.zeros((3, p, k))
+        every = np.zeros((k, q.shape[0]))
         for j, (analysis, model) in enumerate(self.analyses(q, qd, qdd)):
             muscles = solve_muscles(analysis, model, f_ext, trajectory=True)
             frames = analysis.knee_load(muscles.forces, f_ext).shear_magnitude_N
+            every[j] = frames
             unbalanced = np.linalg.norm(muscles.residual_torque, axis=1)
             unbalanced[unbalanced <= BALANCE_TOLERANCE_N_M] = 0.0
             reserves = np.abs(muscles.reserve_torque).max(axis=1)
@@ -291,7 +341,11 @@ class Scenarios:
             ):
                 shear[i, j], residual[i, j], reserve[i, j] = a.max(), b.max(), c.max()
         violation = self._violation(shear, residual, reserve)
-        return [ScenarioOutcome(shear[i], residual[i], reserve[i], violation[i]) for i in range(p)]
+        spread = self._spread_peaks(every, ends)
+        return [
+            self._outcome(shear[i], residual[i], reserve[i], violation[i], spread[i])
+            for i in range(p)
+        ]
 
     def violation(self, results: Sequence[Evaluation | Rejection]) -> np.ndarray:
         """(P,) what each result adds to its nominal violation.
@@ -310,8 +364,9 @@ class Scenarios:
         return out
 
     def order_violation(self, outcome: ScenarioOutcome) -> float:
-        """The :attr:`required`-th smallest scenario violation of one plan."""
-        return float(np.sort(outcome.violation)[self.required - 1])
+        """The :attr:`required`-th smallest scenario violation of one plan, plus its
+        :attr:`kappa` constraint's excess."""
+        return float(np.sort(outcome.violation)[self.required - 1]) + outcome.spread_violation
 
     def record(self, evaluation: Evaluation) -> dict[str, object]:
         """What ``program.json`` keeps of the program on the scenarios (``search.robust``).
@@ -327,6 +382,8 @@ class Scenarios:
             "required": self.required,
             "scenario_stream": SCENARIO_STREAM,
             "margin_N": self.margin_N,
+            "kappa": self.kappa,
+            "spread_peak_shear_N": None if self.kappa is None else outcome.spread_peak_N,
             "force_design": self.force_design,
             "scenarios_feasible": int(np.sum(outcome.violation == 0.0)),
             "scenario_peak_shear_N": [float(v) for v in outcome.peak_shear_N],
