@@ -90,11 +90,13 @@ def test_frame_steps_are_the_working_set_steps() -> None:
         np.testing.assert_allclose(steps[i], one, atol=1e-8)
 
 
-def test_play_of_refined_plans_is_the_scenarios_solved_again() -> None:
+@pytest.mark.parametrize("kappa", [None, 1.0])
+def test_play_of_refined_plans_is_the_scenarios_solved_again(kappa: float | None) -> None:
     """The outcome the joint design leaves for each refined plan is what solving every
-    scenario again under the plan's force gives."""
+    scenario again under the plan's force gives (with ``kappa``, its mean + κ·SD peak too)."""
     model = rp.build_model(PATIENT)
-    settings = _settings(robust={"scenarios": 3, "margin_N": 1.0, "force_design": "joint"})
+    robust = {"scenarios": 3, "margin_N": 1.0, "force_design": "joint"}
+    settings = _settings(robust=robust | ({} if kappa is None else {"kappa": kappa}))
     scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
     assert scenarios is not None
     (result,) = evaluate_plans([small_plan()], model, settings, refine=scenarios.refiner)
@@ -104,6 +106,13 @@ def test_play_of_refined_plans_is_the_scenarios_solved_again() -> None:
     np.testing.assert_allclose(kept.peak_shear_N, solved.peak_shear_N, rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(kept.residual_N_m > 0.0, solved.residual_N_m > 0.0)
     np.testing.assert_allclose(kept.violation, solved.violation, atol=1e-6)
+    np.testing.assert_allclose(kept.spread_peak_N, solved.spread_peak_N, rtol=1e-6, atol=1e-6)
+    if kappa is not None:
+        limit = settings.limits.knee_shear_N
+        excess = max(0.0, solved.spread_peak_N - (limit - 1.0)) / limit
+        assert scenarios.order_violation(solved) == pytest.approx(
+            float(solved.violation.max()) + excess
+        )
 
 
 @pytest.mark.parametrize("k", [1, 3])
@@ -285,24 +294,15 @@ def test_bad_kappa_settings_name_the_field(robust: dict, field: str) -> None:
         settings_from_dict({"robust": robust})
 
 
-def test_joint_spread_design_keeps_the_bound_where_feasible() -> None:
-    """Packaged spreads, ``[robust] kappa``: at every frame the joint design reports feasible,
-    every scenario solved again under the joint force balances, the scenarios' mean + κ·SD
-    keeps the target and the nominal model its own (the robust constraint is at least as
-    strict as the nominal one); the same seed gives the same force."""
+def _spread_models(kappa: float) -> tuple[Evaluation, Scenarios, list, Settings]:
+    """The small plan's nominal evaluation, the scenarios of ``[robust] scenarios = 4, kappa``
+    and the (nominal first) models of its frames."""
     model = rp.build_model(PATIENT)
-    settings = _settings(robust={"scenarios": 4, "kappa": 1.0, "force_design": "joint"})
+    settings = _settings(robust={"scenarios": 4, "kappa": kappa, "force_design": "joint"})
     nominal = _evaluate(_settings(), None)
     assert nominal.design is not None
-    forces = []
-    for _ in range(2):
-        scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
-        assert scenarios is not None and scenarios.kappa == 1.0
-        refined = _evaluate(settings, scenarios)
-        forces.append(refined.f_ext)
-    np.testing.assert_array_equal(forces[0], forces[1])
-    analyses = list(scenarios.analyses(nominal.q, nominal.qd, nominal.qdd))
-    context = Context.build(model, settings, least_squares=False)
+    scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
+    assert scenarios is not None and scenarios.kappa == kappa
     s = settings
     analysis = model.analyse(
         nominal.q,
@@ -311,24 +311,72 @@ def test_joint_spread_design_keeps_the_bound_where_feasible() -> None:
         coriolis=s.exercise.coriolis,
         axis=s.knee.compression_axis,
     )
-    limit = s.limits.knee_shear_N
-    joint = design_force_jointly(
-        [(analysis, context.muscles), *analyses],
+    models = [
+        (analysis, Context.build(model, settings, least_squares=False).muscles),
+        *scenarios.analyses(nominal.q, nominal.qd, nominal.qdd),
+    ]
+    return nominal, scenarios, models, settings
+
+
+def _spread_design(kappa: float, target_N: float, plans: np.ndarray | None = None):
+    nominal, scenarios, models, s = _spread_models(kappa)
+    assert nominal.design is not None
+    return design_force_jointly(
+        models,
         nominal.design,
         np.ones((5, nominal.q.shape[0]), dtype=bool),
-        np.array([scenarios.nominal_target_N] + [limit] * 4),
-        limit,
+        np.array([scenarios.nominal_target_N] + [target_N] * 4),
+        s.limits.knee_shear_N,
         max_force_N=s.robot.max_force_N,
-        kappa=1.0,
+        kappa=kappa,
+        plans=plans,
     )
+
+
+def test_joint_spread_design_keeps_the_bound_where_feasible() -> None:
+    """Packaged spreads, ``[robust] kappa``: at every frame the joint design reports feasible,
+    every scenario solved again under the joint force balances, the scenarios' mean + κ·SD
+    keeps the target and the nominal model its own (the robust constraint is at least as
+    strict as the nominal one); the same seed gives the same refined plan."""
+    nominal, scenarios, models, settings = _spread_models(1.0)
+    refined = [_evaluate(settings, scenarios).f_ext for _ in range(2)]
+    np.testing.assert_array_equal(refined[0], refined[1])
+    limit = settings.limits.knee_shear_N
+    joint = _spread_design(1.0, limit)
     assert joint.feasible.any()
     frames = np.flatnonzero(joint.feasible)
     force = joint.nominal.f_ext[frames]
     shear = []
-    for a, muscles in analyses:
+    for a, muscles in models[1:]:
         sub = a.take(frames)
         solution = solve_muscles(sub, muscles, force)
         assert np.all(np.linalg.norm(solution.residual_torque, axis=1) <= 1e-6)
         shear.append(sub.knee_load(solution.forces, force).shear_magnitude_N)
     assert np.all(spread_shear(np.array(shear), 1.0) <= limit + 1e-6)
     assert np.all(joint.nominal.knee.shear_magnitude_N[frames] <= scenarios.nominal_target_N + 1e-6)
+
+
+def test_stopping_a_failed_plan_keeps_its_largest_excess() -> None:
+    """Frames grouped into plans: a plan with a failed frame stops its other frames, which
+    leaves each plan's largest excess (what its robust violation measures) and every frame of
+    a plan without failures exactly as without grouping."""
+    kappa, target = 3.0, 20.0
+    free = _spread_design(kappa, target)
+    n = free.feasible.size
+    plans = np.arange(n) * 4 // n  # four plans of consecutive frames
+    grouped = _spread_design(kappa, target, plans)
+    assert not free.feasible.all()  # some plan fails: the case under test
+
+    def largest_excess(joint) -> np.ndarray:
+        worst = np.maximum(
+            joint.shear_N[0] - joint.targets_N[0],
+            spread_shear(joint.shear_N[1:], kappa) - target,
+        )
+        worst[~joint.balanced.all(axis=0)] = np.inf
+        return np.array([worst[plans == p].max() for p in range(4)])
+
+    np.testing.assert_allclose(largest_excess(grouped), largest_excess(free), atol=1e-9)
+    for p in range(4):
+        rows = plans == p
+        if free.feasible[rows].all():
+            np.testing.assert_array_equal(grouped.nominal.f_ext[rows], free.nominal.f_ext[rows])
