@@ -13,7 +13,11 @@ design's own choice: K = 16 draws of stream 1 of seed 1, margin 4 N.  Also repor
 patients' per-frame exceedance rate, the exceedance on the frames every choice keeps feasible,
 the scenarios within 0.5 N of their target per corrected frame (the support of the
 scenario approach), and a linear model of the patients' peak shear in their draws (the share
-of its variance each parameter group explains).  Times are CPU seconds (``time.process_time``).
+of its variance each parameter group explains).  The spread choices (``[robust] kappa``) constrain
+the K = 16 scenarios together, ``mean + κ·SD`` of their shear per frame under ``25 − margin``,
+for each κ of ``--kappa`` and margin of ``--spread-margin`` (``--spread-k`` for other K;
+``--only-spread`` leaves out the other choices but the baseline).  Times are CPU seconds
+(``time.process_time``).
 Writes ``benchmarks/results/robust_scenarios.md`` and prints it.
 """
 
@@ -128,6 +132,28 @@ def _drivers(z: np.ndarray, peaks: np.ndarray, limit: float) -> str:
     )
 
 
+def _outliers(z: np.ndarray, bad: np.ndarray, ok: np.ndarray, name: str) -> str:
+    """Who exceeds under the last spread choice: how many patients, on what share of the
+    feasible frames each, and the three draws whose means differ most between them and the
+    others (in SD)."""
+    failing = bad[:, ok].any(axis=1)
+    if not failing.any() or failing.all():
+        return f"{name}: {int(failing.sum())} of {len(failing)} patients exceed."
+    names = [
+        f"{g}[{i - SLICES[g].start}]"
+        for g in GROUPS
+        for i in range(SLICES[g].start, SLICES[g].stop)
+    ]
+    gap = z[failing].mean(axis=0) - z[~failing].mean(axis=0)
+    top = ", ".join(f"{names[i]} {gap[i]:+.2f}" for i in np.argsort(-np.abs(gap))[:3])
+    share = bad[failing][:, ok].mean(axis=1)
+    return (
+        f"{name}: {int(failing.sum())} of {len(failing)} patients exceed, on a median "
+        f"{np.median(share):.0%} of the {int(ok.sum())} feasible frames each; the draws that "
+        f"differ most between them and the others (mean gap, SD): {top}."
+    )
+
+
 def main(args: argparse.Namespace) -> str:
     settings = settings_from_dict({})
     model = rp.build_model(PATIENT)
@@ -147,7 +173,7 @@ def main(args: argparse.Namespace) -> str:
     patients = [analysed(perturbed_model(model, spread, z)) for z in z_new]
     n = e.q.shape[0]
     rows, exceed, feasible = [], {}, {}
-    variance = ""
+    variance, last = "", ""
     choices = _choices(spread.size, args.kappa, args.spread_k, args.spread_margin)
     if args.only_spread:
         choices = [choices[0], *(c for c in choices if c[3] is not None)]
@@ -177,6 +203,7 @@ def main(args: argparse.Namespace) -> str:
             bad[i] = (shear > limit) | unbalanced
             peaks[i] = np.inf if unbalanced[ok].any() else shear[ok].max(initial=0.0)
         exceed[name], feasible[name] = bad, ok
+        last = name if kappa is not None else last
         k = int(bad[:, ok].any(axis=1).sum())
         lo, hi = clopper_pearson(k, args.patients)
         rows.append(
@@ -187,11 +214,14 @@ def main(args: argparse.Namespace) -> str:
         )
         if not variance:
             variance = _drivers(z_new, peaks, limit)
-    common = np.logical_and.reduce(list(feasible.values()))
+    one_by_one = [name for name, *_, kappa in choices if kappa is None]
+    common = np.logical_and.reduce([feasible[name] for name in one_by_one])
     common_rows = [
-        f"| {name} | {bad[:, common].any(axis=1).mean():.3f} | {bad[:, common].mean():.4f} |"
-        for name, bad in exceed.items()
+        f"| {name} | {exceed[name][:, common].any(axis=1).mean():.3f} | "
+        f"{exceed[name][:, common].mean():.4f} |"
+        for name in one_by_one
     ]
+    outliers = _outliers(z_new, exceed[last], feasible[last], last) if last else ""
     lines = [
         "# Scenario choice and a joint force's exceedance on new patients (issue 17)",
         "",
@@ -200,7 +230,7 @@ def main(args: argparse.Namespace) -> str:
         "process (`time.process_time`).",
         f"Standard adult, paper settings, packaged spreads; motion fixed (hip 0→20°, knee 0→30°, "
         f"4 s, {n} frames); {args.patients} new patients (seed 0, stream 0). Every scenario "
-        "required; a patient exceeds at a frame the joint design keeps feasible.",
+        "required (one by one, or together as mean + κ·SD); a patient exceeds at a frame the joint design keeps feasible.",
         "",
         "| scenarios | feasible frames (of "
         f"{n}) | P(exceed) | 95 % CI | per-frame rate | scenarios at target per corrected "
@@ -208,13 +238,16 @@ def main(args: argparse.Namespace) -> str:
         "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|",
         *rows,
         "",
-        f"On the {int(common.sum())} frames every choice keeps feasible:",
+        f"On the {int(common.sum())} frames every one-by-one choice keeps feasible (the spread "
+        "choices' own feasible frames are in the first table):",
         "",
         "| scenarios | P(exceed) | per-frame rate |",
         "|---|---:|---:|",
         *common_rows,
         "",
         variance,
+        "",
+        outliers,
         "",
     ]
     text = "\n".join(lines)
@@ -225,8 +258,8 @@ def main(args: argparse.Namespace) -> str:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--patients", type=int, default=500)
-    parser.add_argument("--kappa", type=float, nargs="*", default=[2.0, 3.0])
-    parser.add_argument("--spread-margin", type=float, nargs="*", default=[0.0])
+    parser.add_argument("--kappa", type=float, nargs="*", default=[2.0, 3.0, 4.0])
+    parser.add_argument("--spread-margin", type=float, nargs="*", default=[0.0, 3.0])
     parser.add_argument("--spread-k", type=int, nargs="*", default=[16])
     parser.add_argument("--only-spread", action="store_true", help="skip the K-scenario choices")
     parser.add_argument("--out", type=Path, default=RESULTS)

@@ -23,6 +23,14 @@ constrained excess by a tenth, keeps the force within the robot's maximum and ev
 model balanced; a rejected step is halved (:data:`BACKTRACKS` times at most) before the frame
 fails.  Nothing is clipped: a frame where a constrained model stays above its target or cannot
 balance the torques is reported infeasible.
+
+With ``kappa`` (``[robust] kappa``) the scenarios are constrained together instead: at each frame
+their mean knee shear plus ``kappa`` sample standard deviations (:func:`spread_shear`, a smooth
+function of the force, differentiated by :func:`spread_gradient`) must keep the scenarios'
+target, beside the nominal model's own constraint, and every scenario must balance.  K sampled
+models constrained one by one bound a new patient's exceedance only by the order statistic
+(about 1/(K + 1) per frame, the force fitted to the extremes); the spread bound extrapolates
+from all K instead (docs/method.md §21, "Scenarios constrained together").
 """
 
 from __future__ import annotations

@@ -14,6 +14,11 @@ with the margin).  The design adds
 it (squashed below 1) to the nominal violation, and 1 to a nominally infeasible plan's
 (:meth:`Scenarios.violation`), so the optimiser's feasibility rules see one number and rank the
 nominal constraints first.
+
+With ``[robust] kappa`` the scenarios' shear is constrained together: the plan's peak over its
+frames of the scenarios' ``mean + kappa · SD`` knee shear must keep ``limit − margin_N``
+(:attr:`ScenarioOutcome.spread_violation`), and every scenario must balance the torques and
+keep the reserve bound (each scenario's violation then holds only those terms).
 """
 
 from __future__ import annotations
