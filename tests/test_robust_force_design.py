@@ -42,6 +42,30 @@ def _evaluate(settings: Settings, scenarios: Scenarios | None) -> Evaluation:
     return result
 
 
+def _frame_models(robust: dict) -> tuple[Evaluation, Scenarios, list, Settings]:
+    """The small plan's nominal evaluation, the scenarios of the ``[robust]`` settings
+    ``robust`` and the (nominal first) models of its frames."""
+    model = rp.build_model(PATIENT)
+    settings = _settings(robust=robust)
+    nominal = _evaluate(_settings(), None)
+    assert nominal.design is not None
+    scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
+    assert scenarios is not None
+    s = settings
+    analysis = model.analyse(
+        nominal.q,
+        nominal.qd,
+        nominal.qdd,
+        coriolis=s.exercise.coriolis,
+        axis=s.knee.compression_axis,
+    )
+    models = [
+        (analysis, Context.build(model, settings, least_squares=False).muscles),
+        *scenarios.analyses(nominal.q, nominal.qd, nominal.qdd),
+    ]
+    return nominal, scenarios, models, settings
+
+
 @pytest.mark.parametrize(
     ("robust", "field"),
     [
@@ -140,26 +164,11 @@ def test_joint_design_keeps_every_required_scenario_where_feasible(quantile: flo
     """Packaged spreads: at every frame the joint design reports feasible, each constrained
     model, solved again from scratch under the joint force, balances and keeps its target;
     with a quantile each frame constrains the nominal model and ``required`` scenarios."""
-    model = rp.build_model(PATIENT)
     robust = {"scenarios": 4, "margin_N": 1.0, "force_design": "joint"}
-    settings = _settings(robust=robust | ({} if quantile is None else {"quantile": quantile}))
-    scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
-    assert scenarios is not None
-    nominal = _evaluate(_settings(), None)
-    assert nominal.design is not None
-    context = Context.build(model, settings, least_squares=False)
-    s = settings
-    analysis = model.analyse(
-        nominal.q,
-        nominal.qd,
-        nominal.qdd,
-        coriolis=s.exercise.coriolis,
-        axis=s.knee.compression_axis,
+    nominal, scenarios, models, s = _frame_models(
+        robust | ({} if quantile is None else {"quantile": quantile})
     )
-    models = [
-        (analysis, context.muscles),
-        *scenarios.analyses(nominal.q, nominal.qd, nominal.qdd),
-    ]
+    assert nominal.design is not None
     limit = s.limits.knee_shear_N
     targets = np.array([scenarios.nominal_target_N] + [limit - 1.0] * 4)
     n = nominal.q.shape[0]
@@ -294,32 +303,10 @@ def test_bad_kappa_settings_name_the_field(robust: dict, field: str) -> None:
         settings_from_dict({"robust": robust})
 
 
-def _spread_models(kappa: float) -> tuple[Evaluation, Scenarios, list, Settings]:
-    """The small plan's nominal evaluation, the scenarios of ``[robust] scenarios = 4, kappa``
-    and the (nominal first) models of its frames."""
-    model = rp.build_model(PATIENT)
-    settings = _settings(robust={"scenarios": 4, "kappa": kappa, "force_design": "joint"})
-    nominal = _evaluate(_settings(), None)
-    assert nominal.design is not None
-    scenarios = Scenarios.build(model, settings, seed=0, least_squares=False)
-    assert scenarios is not None and scenarios.kappa == kappa
-    s = settings
-    analysis = model.analyse(
-        nominal.q,
-        nominal.qd,
-        nominal.qdd,
-        coriolis=s.exercise.coriolis,
-        axis=s.knee.compression_axis,
-    )
-    models = [
-        (analysis, Context.build(model, settings, least_squares=False).muscles),
-        *scenarios.analyses(nominal.q, nominal.qd, nominal.qdd),
-    ]
-    return nominal, scenarios, models, settings
-
-
 def _spread_design(kappa: float, target_N: float, plans: np.ndarray | None = None):
-    nominal, scenarios, models, s = _spread_models(kappa)
+    nominal, scenarios, models, s = _frame_models(
+        {"scenarios": 4, "kappa": kappa, "force_design": "joint"}
+    )
     assert nominal.design is not None
     return design_force_jointly(
         models,
@@ -338,7 +325,9 @@ def test_joint_spread_design_keeps_the_bound_where_feasible() -> None:
     every scenario solved again under the joint force balances, the scenarios' mean + κ·SD
     keeps the target and the nominal model its own (the robust constraint is at least as
     strict as the nominal one); the same seed gives the same refined plan."""
-    nominal, scenarios, models, settings = _spread_models(1.0)
+    nominal, scenarios, models, settings = _frame_models(
+        {"scenarios": 4, "kappa": 1.0, "force_design": "joint"}
+    )
     refined = [_evaluate(settings, scenarios).f_ext for _ in range(2)]
     np.testing.assert_array_equal(refined[0], refined[1])
     limit = settings.limits.knee_shear_N
