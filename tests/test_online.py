@@ -51,6 +51,7 @@ from rehabplan.online.sweep import (
     settled_steps,
     verdict,
 )
+from rehabplan.online.torque_margin import torque_margin_N, torque_slope
 from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.settings import settings_from_dict
 from rehabplan.units import DEG
@@ -595,6 +596,42 @@ def test_knee_shear_model_matches_solve_muscles_off_the_program(program, knee) -
         np.testing.assert_allclose(
             slope[:, j], (up.shear_N - down.shear_N) / 2e-3, rtol=0, atol=2e-3
         )
+
+
+def test_torque_margin_is_the_shear_rise_of_an_extra_muscle_torque(program, knee) -> None:
+    """The shear's slope in the muscles' torque at the exercised DOFs against central
+    differences of the same model (the muscles supplying that much more), and the margin: the
+    largest first-order rise of ‖shear‖ over a ball of extra torques, reached along the
+    gradient, none higher on the ball's boundary; zero for a zero radius."""
+    rng = np.random.default_rng(5)
+    ev = program.designed
+    joints = knee.table.joint_index
+    checked = 0
+    for i in rng.choice(ev.q.shape[0], 6, replace=False):
+        force = np.asarray(ev.f_ext[i], dtype=float)
+        state = knee.evaluate(ev.q[i, joints], ev.qd[i, joints], ev.qdd[i, joints], force)
+        if state is None or state.magnitude_N < 1.0:
+            continue
+        checked += 1
+        slope = torque_slope(knee, state)
+        assert slope.shape == (2, joints.size)
+        for j in range(joints.size):
+            extra = np.zeros(7)
+            extra[joints[j]] = 1e-3
+            up = knee.solve(knee.with_torque(state.prepared, -extra), force, state.warm_start)
+            down = knee.solve(knee.with_torque(state.prepared, extra), force, state.warm_start)
+            np.testing.assert_allclose(
+                slope[:, j], (up.shear_N - down.shear_N) / 2e-3, rtol=0, atol=2e-3
+            )
+        radius = 0.3
+        margin = torque_margin_N(knee, state, radius)
+        gradient = (state.shear_N / state.magnitude_N) @ slope
+        assert margin == pytest.approx(radius * np.linalg.norm(gradient))
+        directions = rng.normal(size=(200, joints.size))
+        ball = radius * directions / np.linalg.norm(directions, axis=1)[:, None]
+        assert np.max(ball @ gradient) <= margin + 1e-12
+        assert torque_margin_N(knee, state, 0.0) == 0.0
+    assert checked >= 3
 
 
 def test_program_path_equals_the_quintic_cycle(program) -> None:

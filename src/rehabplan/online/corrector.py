@@ -83,6 +83,7 @@ from rehabplan.online.records import STOPPING, Command, Event, Measurement, Stat
 from rehabplan.online.robust_margin import run_time_shear_margin_N
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.stopping import Stop
+from rehabplan.online.torque_margin import torque_margin_N
 from rehabplan.program import DesignedProgram
 from rehabplan.units import DEG
 
@@ -208,6 +209,7 @@ class Corrector(JointEstimation, Pausing):
         self.replans = 0
         self._riding_since: float | None = None
         self._recovering_until = -math.inf
+        self._torque_margin = 0.0
         # estimator state
         self._ts: float | None = None
         self._t_last: float | None = None
@@ -348,8 +350,10 @@ class Corrector(JointEstimation, Pausing):
             self._set_state(t, State.TRACKING, "rejoined the program")
         if self._blend is not None:
             self._recovering_until = t + self.online.recovery_settle_s
-        target = self.shear_target_N - (
-            self.online.recovery_margin_N if t <= self._recovering_until else 0.0
+        target = (
+            self.shear_target_N
+            - (self.online.recovery_margin_N if t <= self._recovering_until else 0.0)
+            - self._torque_margin
         )
         q_cmd, qd_cmd, qdd_cmd = reference
         design = self.design_force(t)
@@ -407,6 +411,13 @@ class Corrector(JointEstimation, Pausing):
             self._riding_since = None
         self._offset = correction.force_N - design
         self._last_shear = max(correction.shear_N)
+        # the next step's room for the patient's torque variability, at the measured state
+        measured_state = correction.states[0] if correction.states else None
+        self._torque_margin = (
+            0.0
+            if measured_state is None
+            else torque_margin_N(self.knee, measured_state, self.online.torque_deviation_N_m)
+        )
         self._last = self._command(
             t,
             q_cmd,

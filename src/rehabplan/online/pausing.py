@@ -35,6 +35,7 @@ from rehabplan.online.path import PathLimits, ProgramPath, Segment, plan_blend, 
 from rehabplan.online.records import Command, State
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.stopping import STOP_DURATIONS_S, SafeStopping
+from rehabplan.online.torque_margin import torque_margin_N
 from rehabplan.units import DEG
 
 
@@ -83,6 +84,7 @@ class Pausing(SafeStopping):
     _offset: np.ndarray
     _last_shear: float
     _recovering_until: float
+    _torque_margin: float
     _same_angle: float
     _rephase: Callable[[float, np.ndarray], float]
     design_force: Callable[[float], np.ndarray]
@@ -187,6 +189,11 @@ class Pausing(SafeStopping):
                 online.force_iterations,
             )
             if settled.ok:
+                measured = settled.states[0]
+                if measured is not None:  # the tracking step's room, from the rejoin on
+                    self._torque_margin = torque_margin_N(
+                        self.knee, measured, online.torque_deviation_N_m
+                    )
                 return self._resume(t, settled.force_N, max(settled.shear_N))
         self._last = self._command(
             t,

@@ -53,6 +53,12 @@ class OnlineSettings(Record):
     springing back to the commanded path lags and rings about it then, and the certificate
     of its measured state (with the commanded acceleration and no plate moment) misses up to
     ~5 N of its shear where the program's shear rises steeply (issue 18)."""
+    torque_deviation_N_m: Finite = Field(0.3, ge=0.0, le=20.0)
+    """Radius of the patient's muscle-torque deviation (Euclidean, over the exercised DOFs) the
+    corrector allows for (N·m): the corrected force aims that deviation's first-order shear
+    (:mod:`rehabplan.online.torque_margin`) below the target, where the knee shear is
+    sensitive to the patient's torque.  The default is the simulated patient's muscle noise
+    (``SimulationSettings.muscle_noise_N_m``, one standard deviation per DOF); 0: off."""
     recovery_settle_s: Finite = Field(1.0, ge=0.0, le=10.0)
     """How long after the rejoin the recovery margin is kept (s)."""
     ride_out_s: Finite = Field(0.0, ge=0.0, le=5.0)
