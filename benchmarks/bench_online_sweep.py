@@ -10,8 +10,8 @@ and each run is judged by :func:`rehabplan.online.sweep.verdict`: back in ``trac
 end, the largest certified (commanded) shear while moving, the largest simulated-leg shear
 outside the disturbance and its 0.4 s spring-back (a stop's deceleration excluded), and why a
 run stopped or paused.  Runs that miss the criterion are listed one by one.  Same-run
-baseline: the sweep again with the corrector's pause and recovery margin off
-(``pause_max_s = 0``, ``recovery_margin_N = 0``).
+baseline: the sweep again without the corrector's margin against the patient's torque
+variability (``torque_deviation_N_m = 0``).
 
 Also the cost of ``[robot] online_margin_N`` (2 N): each program's plan re-evaluated (its force
 redesigned) with the margin at 0, E and η against the program's own.
@@ -109,10 +109,10 @@ def _miss(label: str, v: RunVerdict, limit: float) -> str:
     return f"- {label}, {v.scenario}, seed {v.seed}: " + "; ".join(why)
 
 
-BASELINE = OnlineSettings(pause_max_s=0.0, recovery_margin_N=0.0)
-"""The same-run baseline: the corrector without the pause and the recovery margin (session 7's
-behaviour)."""
-BASELINE_LABEL = "no pause or recovery margin"
+BASELINE = OnlineSettings(torque_deviation_N_m=0.0)
+"""The same-run baseline: the corrector without its margin against the patient's torque
+variability (session 8's behaviour)."""
+BASELINE_LABEL = "no torque margin"
 
 PROGRAMS = {
     "demo": f"demo (CMA-ES, seed {DEMO_SEED})",
@@ -144,10 +144,10 @@ def _sweep_program(
     base_cpu = time.process_time()
     baseline = perturbation_sweep(program, seeds, sim=sim, online=BASELINE)
     base_cpu = time.process_time() - base_cpu
-    nominal = dict(logs["nominal"])
+    nominal, base_nominal = dict(logs["nominal"]), dict(baseline["nominal"])
     rows, misses = [], []
     for name in PERTURBATIONS:
-        runs = [verdict(log, seed, nominal[seed]) for seed, log in baseline[name]]
+        runs = [verdict(log, seed, base_nominal[seed]) for seed, log in baseline[name]]
         rows.append(_row(f"{label}, {BASELINE_LABEL}", name, runs, limit))
     for name in PERTURBATIONS:
         runs = [verdict(log, seed, nominal[seed]) for seed, log in logs[name]]
@@ -201,7 +201,8 @@ def main() -> None:
             "peak on the same steps) + 2 N: what the perturbation and the recovery add, the "
             "patient's own muscle noise (0.3 N·m) set aside. *Paused*: runs in which the corrector "
             "paused (`[online] pause_max_s`) instead of stopping. Baseline, same run: the corrector "
-            "with `pause_max_s = 0` and `recovery_margin_N = 0`.",
+            "without its margin against the patient's torque variability "
+            "(`torque_deviation_N_m = 0`).",
             f"Machine: {platform.machine()}, Python {sys.version.split()[0]}, numpy {np.__version__}, "
             "one thread, a shared 2-core VM.",
             "",

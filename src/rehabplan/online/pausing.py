@@ -155,21 +155,37 @@ class Pausing(SafeStopping):
                 t,
                 f"{pause.reason}; the leg did not settle within pause_max_s = {online.pause_max_s:g} s",
             )
-        correction = correct_force(
-            self.knee,
-            ((q_cmd, qd_cmd, qdd_cmd),),
-            np.array(self._last.force_N, dtype=float),
-            self.shear_target_N,
-            self.shear_limit_N,
-            self.max_force_N,
-            self._warm[:1],
-            online.force_iterations,
-        )
+        # the pause's posture and the leg's own state (still moving, off the posture), with
+        # room for the patient's torque variability; the posture alone if both cannot be
+        states = ((q_cmd, qd_cmd, qdd_cmd), (q_est, qd_est, qdd_cmd))
+        base = np.array(self._last.force_N, dtype=float)
+        target = self.shear_target_N - self._torque_margin
+        for checked in (states, states[:1]):
+            correction = correct_force(
+                self.knee,
+                checked,
+                base,
+                target,
+                self.shear_limit_N,
+                self.max_force_N,
+                (self._warm[0],) * len(checked),
+                online.force_iterations,
+            )
+            if correction.ok:
+                break
         if not correction.ok:
             return self._fail_safe(t, f"{pause.reason}; the pause's force: {correction.reason}")
         held = correction.states[0]
         if held is not None:
             self._warm = (held.warm_start, *self._warm[1:])
+        self._torque_margin = max(
+            (
+                torque_margin_N(self.knee, state, online.torque_deviation_N_m)
+                for state in correction.states
+                if state is not None
+            ),
+            default=0.0,
+        )
         force = correction.force_N
         at_rest = t >= pause.path.end_s
         if (
