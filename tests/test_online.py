@@ -1184,6 +1184,7 @@ def test_bad_online_settings_are_config_errors_naming_the_field(program, knee) -
         ({"pause_settle_rad_s": 0.0}, "pause_settle_rad_s"),
         ({"recovery_margin_N": -0.5}, "recovery_margin_N"),
         ({"recovery_settle_s": -1.0}, "recovery_settle_s"),
+        ({"torque_deviation_N_m": -0.1}, "torque_deviation_N_m"),
     ):
         with pytest.raises(ConfigError, match=field):
             online_settings(values)

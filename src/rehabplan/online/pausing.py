@@ -194,11 +194,13 @@ class Pausing(SafeStopping):
             and float(np.max(np.abs(qd_est), initial=0.0)) <= online.pause_settle_rad_s
         ):
             zero = np.zeros_like(q_est)
+            # aimed as the rejoin's first steps will aim, the recovery margin included (the
+            # force then does not step at the rejoin)
             settled = correct_force(
                 self.knee,
                 ((q_est, qd_est, zero), (q_cmd, zero, zero)),
                 force,
-                self.shear_target_N,
+                target - online.recovery_margin_N,
                 self.shear_limit_N,
                 self.max_force_N,
                 (self._warm[0], self._warm[0]),
