@@ -210,6 +210,7 @@ class Corrector(JointEstimation, Pausing):
         self._riding_since: float | None = None
         self._recovering_until = -math.inf
         self._torque_margin = 0.0
+        self._aimed = self.shear_target_N
         # estimator state
         self._ts: float | None = None
         self._t_last: float | None = None
@@ -350,7 +351,7 @@ class Corrector(JointEstimation, Pausing):
             self._set_state(t, State.TRACKING, "rejoined the program")
         if self._blend is not None:
             self._recovering_until = t + self.online.recovery_settle_s
-        target = (
+        target = self._aim(
             self.shear_target_N
             - (self.online.recovery_margin_N if t <= self._recovering_until else 0.0)
             - self._torque_margin
@@ -428,6 +429,14 @@ class Corrector(JointEstimation, Pausing):
             corrected=any(self._offset.tolist()),
         )
         return self._last
+
+    def _aim(self, target: float) -> float:
+        """The shear the correction aims at this step (N): ``target`` approached with the
+        force's relaxation time constant (``force_relax_s``, one control step of 1 ms), so that
+        a margin switched on or off (a recovery's, the torque margin where a muscle group
+        switches) moves the force smoothly instead of in one control step."""
+        self._aimed = target + self._relax * (self._aimed - target)
+        return self._aimed
 
     def _ride_out(self, t: float, correction: ForceCorrection) -> bool:
         """Whether to go on with a correction that has not brought the predicted shear within

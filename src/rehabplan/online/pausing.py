@@ -88,6 +88,7 @@ class Pausing(SafeStopping):
     _same_angle: float
     _rephase: Callable[[float, np.ndarray], float]
     design_force: Callable[[float], np.ndarray]
+    _aim: Callable[[float], float]
 
     # ---- the pause --------------------------------------------------------------------
     def _pause_or_stop(self, t: float, reason: str) -> Command:
@@ -159,7 +160,7 @@ class Pausing(SafeStopping):
         # room for the patient's torque variability; the posture alone if both cannot be
         states = ((q_cmd, qd_cmd, qdd_cmd), (q_est, qd_est, qdd_cmd))
         base = np.array(self._last.force_N, dtype=float)
-        target = self.shear_target_N - self._torque_margin
+        target = self._aim(self.shear_target_N - self._torque_margin)
         for checked in (states, states[:1]):
             correction = correct_force(
                 self.knee,
@@ -194,13 +195,11 @@ class Pausing(SafeStopping):
             and float(np.max(np.abs(qd_est), initial=0.0)) <= online.pause_settle_rad_s
         ):
             zero = np.zeros_like(q_est)
-            # aimed as the rejoin's first steps will aim, the recovery margin included (the
-            # force then does not step at the rejoin)
             settled = correct_force(
                 self.knee,
                 ((q_est, qd_est, zero), (q_cmd, zero, zero)),
                 force,
-                target - online.recovery_margin_N,
+                target,
                 self.shear_limit_N,
                 self.max_force_N,
                 (self._warm[0], self._warm[0]),
