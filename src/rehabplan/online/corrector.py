@@ -27,7 +27,10 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    ``knee_shear_N − shear_margin_N``, and ``recovery_margin_N`` lower from a re-plan until
    ``recovery_settle_s`` after the rejoin) both in the measured state and in the commanded state
    (each with the commanded acceleration), by the knee model's force slope
-   (:func:`~rehabplan.online.correction.correct_force`).  Without them a leg
+   (:func:`~rehabplan.online.correction.correct_force`).  The aim is lower still by the
+   first-order shear of the patient's own muscle-torque variability
+   (``torque_deviation_N_m``, :mod:`~rehabplan.online.torque_margin`), which the corrector
+   cannot see, and approaches a changed target with ``force_relax_s``.  Without them a leg
    lagging its target by under a degree carried 2 N·m of plate moment that the certificate
    did not see, and the simulated shear ran 9 N over the certified one.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other

@@ -10,9 +10,13 @@ point of the leg's estimated angles (a leg pushed away is not pulled back) if th
 certified, else the commanded path's own: a leg flung up out of the program, where no force
 keeps the knee shear of the held leg within the limit (31 N with the best force found after a
 sudden flexion on the demo program), is brought back toward the program (9.9 N there).  While
-paused, each step certifies the commanded state (the pause's path, then rest) with the force
-corrected from the last command's, the measured state is left to the patient's motion; the
-robot's impedance stays the exercise's compliant one and the added force moves from the last
+paused, each step certifies the commanded state (the pause's path, then rest) and the leg's
+measured state (the commanded state alone where one force cannot certify both) with the force
+corrected from the last command's, aiming below the target by the torque margin
+(:mod:`~rehabplan.online.torque_margin`): after a sudden flexion on the demo program the
+paused leg drifted through its posture at 0.1–0.2 rad/s, where 0.3 N·m of the patient's
+torque moves the shear by 5 N, and reached 30 N of simulated shear under a certified 10 N
+when the commanded state alone was certified; the robot's impedance stays the exercise's compliant one and the added force moves from the last
 command's only as far as the certificate needs.  Once the leg is at rest at the pause's posture
 (within ``same_state_deg``, slower than ``pause_settle_rad_s``) and its measured state is
 certified within the limit under a nearby force, the program, which has waited for the pause,
