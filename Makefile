@@ -8,7 +8,7 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: demo lint test test-fast bench fixtures clean
+.PHONY: demo lint test test-fast bench sweep fixtures clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -35,6 +35,11 @@ test-fast: $(STAMP)
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+
+# the online corrector's perturbations over seeds 0-9 on the demo program and the quick design
+# (issue 18's criterion; about 5 min of CPU per program, not in CI)
+sweep: $(STAMP)
+	REHABPLAN_SWEEP=1 $(BIN)/python -m pytest -q tests/test_online.py -k over_seeds_0_to_9
 
 fixtures: $(STAMP)
 	$(BIN)/python scripts/make_opensim_fixtures.py

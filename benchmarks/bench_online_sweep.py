@@ -111,7 +111,7 @@ def _miss(label: str, v: RunVerdict, limit: float) -> str:
 
 BASELINE = OnlineSettings(torque_deviation_N_m=0.0)
 """The same-run baseline: the corrector without its margin against the patient's torque
-variability (session 8's behaviour)."""
+variability (the pause's certificate of the leg's state and the aim's smoothing kept)."""
 BASELINE_LABEL = "no torque margin"
 
 PROGRAMS = {
