@@ -10,9 +10,13 @@ point of the leg's estimated angles (a leg pushed away is not pulled back) if th
 certified, else the commanded path's own: a leg flung up out of the program, where no force
 keeps the knee shear of the held leg within the limit (31 N with the best force found after a
 sudden flexion on the demo program), is brought back toward the program (9.9 N there).  While
-paused, each step certifies the commanded state (the pause's path, then rest) with the force
-corrected from the last command's, the measured state is left to the patient's motion; the
-robot's impedance stays the exercise's compliant one and the added force moves from the last
+paused, each step certifies the commanded state (the pause's path, then rest) and the leg's
+measured state (the commanded state alone where one force cannot certify both) with the force
+corrected from the last command's, aiming below the target by the torque margin
+(:mod:`~rehabplan.online.torque_margin`): after a sudden flexion on the demo program the
+paused leg drifted through its posture at 0.1–0.2 rad/s, where 0.3 N·m of the patient's
+torque moves the shear by 5 N, and reached 30 N of simulated shear under a certified 10 N
+when the commanded state alone was certified; the robot's impedance stays the exercise's compliant one and the added force moves from the last
 command's only as far as the certificate needs.  Once the leg is at rest at the pause's posture
 (within ``same_state_deg``, slower than ``pause_settle_rad_s``) and its measured state is
 certified within the limit under a nearby force, the program, which has waited for the pause,
@@ -35,6 +39,7 @@ from rehabplan.online.path import PathLimits, ProgramPath, Segment, plan_blend, 
 from rehabplan.online.records import Command, State
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.stopping import STOP_DURATIONS_S, SafeStopping
+from rehabplan.online.torque_margin import torque_margin_N
 from rehabplan.units import DEG
 
 
@@ -83,9 +88,11 @@ class Pausing(SafeStopping):
     _offset: np.ndarray
     _last_shear: float
     _recovering_until: float
+    _torque_margin: float
     _same_angle: float
     _rephase: Callable[[float, np.ndarray], float]
     design_force: Callable[[float], np.ndarray]
+    _aim: Callable[[float], float]
 
     # ---- the pause --------------------------------------------------------------------
     def _pause_or_stop(self, t: float, reason: str) -> Command:
@@ -153,21 +160,37 @@ class Pausing(SafeStopping):
                 t,
                 f"{pause.reason}; the leg did not settle within pause_max_s = {online.pause_max_s:g} s",
             )
-        correction = correct_force(
-            self.knee,
-            ((q_cmd, qd_cmd, qdd_cmd),),
-            np.array(self._last.force_N, dtype=float),
-            self.shear_target_N,
-            self.shear_limit_N,
-            self.max_force_N,
-            self._warm[:1],
-            online.force_iterations,
-        )
+        # the pause's posture and the leg's own state (still moving, off the posture), with
+        # room for the patient's torque variability; the posture alone if both cannot be
+        states = ((q_cmd, qd_cmd, qdd_cmd), (q_est, qd_est, qdd_cmd))
+        base = np.array(self._last.force_N, dtype=float)
+        target = self._aim(self.shear_target_N - self._torque_margin)
+        for checked in (states, states[:1]):
+            correction = correct_force(
+                self.knee,
+                checked,
+                base,
+                target,
+                self.shear_limit_N,
+                self.max_force_N,
+                (self._warm[0],) * len(checked),
+                online.force_iterations,
+            )
+            if correction.ok:
+                break
         if not correction.ok:
             return self._fail_safe(t, f"{pause.reason}; the pause's force: {correction.reason}")
         held = correction.states[0]
         if held is not None:
             self._warm = (held.warm_start, *self._warm[1:])
+        self._torque_margin = max(
+            (
+                torque_margin_N(self.knee, state, online.torque_deviation_N_m)
+                for state in correction.states
+                if state is not None
+            ),
+            default=0.0,
+        )
         force = correction.force_N
         at_rest = t >= pause.path.end_s
         if (
@@ -180,13 +203,18 @@ class Pausing(SafeStopping):
                 self.knee,
                 ((q_est, qd_est, zero), (q_cmd, zero, zero)),
                 force,
-                self.shear_target_N,
+                target,
                 self.shear_limit_N,
                 self.max_force_N,
                 (self._warm[0], self._warm[0]),
                 online.force_iterations,
             )
             if settled.ok:
+                measured = settled.states[0]
+                if measured is not None:  # the tracking step's room, from the rejoin on
+                    self._torque_margin = torque_margin_N(
+                        self.knee, measured, online.torque_deviation_N_m
+                    )
                 return self._resume(t, settled.force_N, max(settled.shear_N))
         self._last = self._command(
             t,
