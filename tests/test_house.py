@@ -27,6 +27,7 @@ LATER += ("cohort", "app", "uncertainty", "cli")
 
 OTHER_SEVENS = {
     "muscles/kernel.py": 1,  # the eighth kernel parameter, params[7]
+    "online/kinematics.py": 1,  # geometry[7], the contact point's second coordinate
     "online/output.py": 3,  # legend font size (pt)
     "report/figures.py": 1,  # figure 3's number of instants
     "robot/program.py": 4,  # columns 4:7 and 7:10 of the robot program's table

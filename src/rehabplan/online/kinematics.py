@@ -82,7 +82,7 @@ def foot_frame(q, geometry, knee_x_breaks, knee_x, knee_y_breaks, knee_y, out):
     out : numpy.ndarray
         (21, 3) out: the rows of :data:`FRAME_ROWS` (m, m/rad, rad/rad).
     """
-    rot = np.zeros((7, 3, 3))  # Rz(q0), ·Rx(q1), femur, tibia, ·Rz(q4), ·Rx(q5), foot
+    rot = np.zeros((N_DOF, 3, 3))  # Rz(q0), ·Rx(q1), femur, tibia, ·Rz(q4), ·Rx(q5), foot
     eye = np.eye(3)
     _turn(eye, q[0], 0, 1, rot[0])
     _turn(rot[0], q[1], 1, 2, rot[1])
@@ -112,7 +112,7 @@ def foot_frame(q, geometry, knee_x_breaks, knee_x, knee_y_breaks, knee_y, out):
     axes[4] = rot[3, 2]
     axes[5] = rot[4, 0]
     axes[6] = rot[5, 1]
-    for j in range(7):
+    for j in range(N_DOF):
         c = hip if j < 3 else (o_tibia if j == 3 else o_foot)
         e = axes[j]
         x, y, z = point[0] - c[0], point[1] - c[1], point[2] - c[2]

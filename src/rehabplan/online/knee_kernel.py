@@ -22,12 +22,11 @@ import math
 import numpy as np
 
 from rehabplan.model.hill import force_velocity
+from rehabplan.model.schema import N_DOF
 from rehabplan.muscles.kernel import CONVERGED, solve_frame
 from rehabplan.muscles.kernel_step import active_set_response, compiled
 from rehabplan.online.kinematics import FRAME_ROWS, foot_frame
 
-N_DOF = 7
-"""DOFs of the leg model (:data:`rehabplan.model.schema.N_DOF`)."""
 COST_FACTORS = (3.0, 6.0, 3.0)
 """Coefficients of a group's marginal cost φ'(a) = quad a² + lin a + const from its actuators'
 Σ δ³/A³, Σ δ² lo/A³, Σ δ lo²/A³ (φ = Σ ((lo + δ a)/A)³, A the PCSA)."""
