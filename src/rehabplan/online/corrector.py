@@ -27,7 +27,10 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    ``knee_shear_N − shear_margin_N``, and ``recovery_margin_N`` lower from a re-plan until
    ``recovery_settle_s`` after the rejoin) both in the measured state and in the commanded state
    (each with the commanded acceleration), by the knee model's force slope
-   (:func:`~rehabplan.online.correction.correct_force`).  Without them a leg
+   (:func:`~rehabplan.online.correction.correct_force`).  The aim is lower still by the
+   first-order shear of the patient's own muscle-torque variability
+   (``torque_deviation_N_m``, :mod:`~rehabplan.online.torque_margin`), which the corrector
+   cannot see, and approaches a changed target with ``force_relax_s``.  Without them a leg
    lagging its target by under a degree carried 2 N·m of plate moment that the certificate
    did not see, and the simulated shear ran 9 N over the certified one.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other
@@ -83,6 +86,7 @@ from rehabplan.online.records import STOPPING, Command, Event, Measurement, Stat
 from rehabplan.online.robust_margin import run_time_shear_margin_N
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.stopping import Stop
+from rehabplan.online.torque_margin import torque_margin_N
 from rehabplan.program import DesignedProgram
 from rehabplan.units import DEG
 
@@ -208,6 +212,8 @@ class Corrector(JointEstimation, Pausing):
         self.replans = 0
         self._riding_since: float | None = None
         self._recovering_until = -math.inf
+        self._torque_margin = 0.0
+        self._aimed = self.shear_target_N
         # estimator state
         self._ts: float | None = None
         self._t_last: float | None = None
@@ -349,8 +355,10 @@ class Corrector(JointEstimation, Pausing):
             self._set_state(t, State.TRACKING, "rejoined the program")
         if self._blend is not None:
             self._recovering_until = t + self.online.recovery_settle_s
-        target = self.shear_target_N - (
-            self.online.recovery_margin_N if t <= self._recovering_until else 0.0
+        target = self._aim(
+            self.shear_target_N
+            - (self.online.recovery_margin_N if t <= self._recovering_until else 0.0)
+            - self._torque_margin
         )
         q_cmd, qd_cmd, qdd_cmd = reference
         design = self.design_force(t)
@@ -408,6 +416,13 @@ class Corrector(JointEstimation, Pausing):
             self._riding_since = None
         self._offset = correction.force_N - design
         self._last_shear = max(correction.shear_N)
+        # the next step's room for the patient's torque variability, at the measured state
+        measured_state = correction.states[0] if correction.states else None
+        self._torque_margin = (
+            0.0
+            if measured_state is None
+            else torque_margin_N(self.knee, measured_state, self.online.torque_deviation_N_m)
+        )
         self._last = self._command(
             t,
             q_cmd,
@@ -418,6 +433,14 @@ class Corrector(JointEstimation, Pausing):
             corrected=any(self._offset.tolist()),
         )
         return self._last
+
+    def _aim(self, target: float) -> float:
+        """The shear the correction aims at this step (N): ``target`` approached with the
+        force's relaxation time constant (``force_relax_s``, one control step of 1 ms), so that
+        a margin switched on or off (a recovery's, the torque margin where a muscle group
+        switches) moves the force smoothly instead of in one control step."""
+        self._aimed = target + self._relax * (self._aimed - target)
+        return self._aimed
 
     def _ride_out(self, t: float, correction: ForceCorrection) -> bool:
         """Whether to go on with a correction that has not brought the predicted shear within
