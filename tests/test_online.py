@@ -209,6 +209,26 @@ def test_commanded_state_shear_is_within_the_limit_unless_stopping(
     assert shear.max() <= limit + TABLE_TOLERANCE_N
 
 
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_logged_shear_is_at_least_the_commanded_states(runs, knee, name: str) -> None:
+    """Where the commanded state is not the measured one (beyond ``same_state_deg`` and
+    ``same_state_rad_s``, so that it is certified on its own), the logged shear of a command
+    is at least the knee model's shear of the commanded state under the commanded force: the
+    log reports the certified states' largest shear, not the measured state's alone."""
+    log = runs[name]
+    online = OnlineSettings()
+    moving = np.array([s not in STOPPING for s in log.state])
+    apart = (np.abs(log.q_command - log.q_estimate).max(axis=1) > online.same_state_deg * DEG) | (
+        np.abs(log.qd_command - log.qd_estimate).max(axis=1) > online.same_state_rad_s
+    )
+    for i in np.flatnonzero(moving & apart):
+        state = knee.evaluate(
+            log.q_command[i], log.qd_command[i], log.qdd_command[i], log.force_command_N[i]
+        )
+        assert state is not None
+        assert state.magnitude_N <= log.knee_shear_command_N[i] + 1e-6, log.time_s[i]
+
+
 @pytest.mark.parametrize(
     "name", [n for n in SCENARIOS if make_scenario(n, 9.0).kind is Kind.PERTURBATION]
 )

@@ -54,8 +54,14 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    (:attr:`Corrector.events` and the ``rehabplan.online`` logger).  ``step`` never raises.
 
 Blends accelerate at most ``blend_acceleration_deg_s2`` (a gentle return after a
-perturbation); when the measured and the commanded state cannot both be certified by one
-force, the measured state (where the knee is) is certified alone.
+perturbation).  When the measured and the commanded state cannot both be certified by one
+force (a perturbation has moved the leg off the commanded state and the two pull the force
+apart), the force corrected for the measured state alone, where the knee is, is taken if the
+commanded state is within the limit under it too; otherwise no force found keeps both within
+the limit, and the corrector pauses (or stops) as above.  The logged shear of a command
+(:attr:`Command.knee_shear_N`) is the largest of its certified states'.  Certifying the
+measured state alone used to leave the commanded state uncertified, at up to 34 N of knee
+shear on a quick design's push while the log showed the measured state's 19 N (issue 18).
 """
 
 from __future__ import annotations
@@ -401,8 +407,9 @@ class Corrector(JointEstimation, Pausing):
             )
         if not correction.ok and len(states) > 1:
             # the two states pull the force apart (a perturbation has moved the leg off the
-            # commanded state): certify the leg's own, measured state, the one the knee is in
-            correction = correct_force(
+            # commanded state): the force certified for the leg's own, measured state, the one
+            # the knee is in, if the commanded state is within the limit under it too
+            measured = correct_force(
                 self.knee,
                 states[:1],
                 base,
@@ -412,6 +419,20 @@ class Corrector(JointEstimation, Pausing):
                 self._warm[:1],
                 self.online.force_iterations,
             )
+            held = measured.states[0] if measured.states else None
+            if measured.ok:
+                both = correct_force(
+                    self.knee,
+                    states,
+                    measured.force_N,
+                    target,
+                    self.shear_limit_N,
+                    self.max_force_N,
+                    (self._warm[0] if held is None else held.warm_start, self._warm[1]),
+                    0,  # no steps: both states checked under the measured state's force
+                )
+                if both.ok:
+                    correction = both
         self._warm = tuple(
             s.warm_start if s is not None else w
             for w, s in itertools.zip_longest(self._warm, correction.states)
