@@ -13,7 +13,9 @@ run stopped or paused.  Runs that miss the criterion are listed one by one.  Sam
 baseline: the sweep again without the corrector's margin against the patient's torque
 variability (``torque_deviation_N_m = 0``).
 
-Also the cost of ``[robot] online_margin_N`` (2 N): each program's plan re-evaluated (its force
+Also every fault scenario over the same seeds (issue 18, item 4: each ends held at rest with
+a constant force, the simulated leg's shear during the hold within the limit + 2 N), and the
+cost of ``[robot] online_margin_N`` (2 N): each program's plan re-evaluated (its force
 redesigned) with the margin at 0, E and η against the program's own.
 
 Usage: ``python benchmarks/bench_online_sweep.py [SEEDS] [--muscle-noise N_M] [--designs DIR]``
@@ -46,7 +48,17 @@ from rehabplan.cli.design import DEMO_SEED  # noqa: E402
 from rehabplan.designer import design  # noqa: E402
 from rehabplan.evaluation.plans import evaluate_plans  # noqa: E402
 from rehabplan.evaluation.records import Evaluation  # noqa: E402
-from rehabplan.online import OnlineSettings, SimulationSettings  # noqa: E402
+from rehabplan.online import (  # noqa: E402
+    SCENARIOS,
+    Kind,
+    KneeShearModel,
+    KneeTable,
+    OnlineSettings,
+    SimulationSettings,
+    State,
+    make_scenario,
+    simulate,
+)
 from rehabplan.online.sweep import (  # noqa: E402
     ACTUAL_TOLERANCE_N,
     PERTURBATIONS,
@@ -109,6 +121,45 @@ def _miss(label: str, v: RunVerdict, limit: float) -> str:
     return f"- {label}, {v.scenario}, seed {v.seed}: " + "; ".join(why)
 
 
+FAULT_LEAD_S, FAULT_S = 0.2, 0.9
+"""A fault run starts this long before the onset and lasts this long (s): the stop and the
+hold (the online tests' fault runs)."""
+
+
+def _fault_rows(
+    label: str, program: DesignedProgram, seeds: range, sim: SimulationSettings
+) -> list[str]:
+    """Every fault scenario over ``seeds``: runs that end held at rest with a constant force
+    and the simulated leg's shear during the hold within the limit + 2 N, and that shear's
+    peak over the seeds (N)."""
+    knee = KneeShearModel(
+        KneeTable.build(program.designed, program.model, program.settings),
+        program.model,
+        program.settings,
+    )
+    limit = program.settings.limits.knee_shear_N
+    period = float(program.designed.cycle.period)
+    held: dict[str, list[float]] = {}
+    for seed in seeds:
+        scenarios = [make_scenario(name, period, seed=seed) for name in SCENARIOS]
+        faults = [s for s in scenarios if s.kind is Kind.FAULT]
+        start = faults[0].onset_s - FAULT_LEAD_S
+        for log in simulate(
+            program, faults, FAULT_S, start_s=start, seed=seed, sim=sim, knee=knee,
+            actual_shear=True,
+        ):  # fmt: skip
+            hold = log.first_time((State.HOLDING,))
+            steps = log.time_s >= (np.inf if hold is None else hold)
+            constant = steps.any() and np.ptp(log.force_command_N[steps], axis=0).max() == 0.0
+            peak = float(np.nanmax(log.knee_shear_actual_N[steps])) if steps.any() else np.inf
+            held.setdefault(log.scenario.name, []).append(peak if constant else np.inf)
+    return [
+        f"| {label} | {name} | {sum(p <= limit + ACTUAL_TOLERANCE_N for p in peaks)}/{len(peaks)} "
+        f"| {max(peaks):.1f} |"
+        for name, peaks in held.items()
+    ]
+
+
 BASELINE = OnlineSettings(torque_deviation_N_m=0.0)
 """The same-run baseline: the corrector without its margin against the patient's torque
 variability (the pause's certificate of the leg's state and the aim's smoothing kept)."""
@@ -133,8 +184,8 @@ def _program(key: str, designs: Path | None) -> DesignedProgram:
 
 def _sweep_program(
     key: str, seeds: range, sim: SimulationSettings, designs: Path | None
-) -> tuple[list[str], list[str], str]:
-    """One program's table rows, missed runs and margin-cost row."""
+) -> tuple[list[str], list[str], str, list[str]]:
+    """One program's table rows, missed runs, margin-cost row and fault rows."""
     label = PROGRAMS[key]
     program = _program(key, designs)
     limit = program.settings.limits.knee_shear_N
@@ -158,8 +209,9 @@ def _sweep_program(
         f"| {label} | {program.designed.cycle.period:.2f} | {e0:.4g} | {e2:.4g} | {100 * (e2 / e0 - 1):+.1f} % "
         f"| {100 * eta0:.2f} % | {100 * eta2:.2f} % | {cpu:.0f} | {base_cpu:.0f} |"
     )
+    faults = _fault_rows(label, program, seeds, sim)
     print(label, "done", flush=True)
-    return rows, misses, cost
+    return rows, misses, cost, faults
 
 
 def main() -> None:
@@ -187,6 +239,7 @@ def main() -> None:
     rows = [row for part in parts for row in part[0]]
     misses = [miss for part in parts for miss in part[1]]
     costs = [part[2] for part in parts]
+    faults = [row for part in parts for row in part[3]]
     text = "\n".join(
         [
             f"# Online corrector: perturbations over seeds 0–{seeds[-1]}, demo and quick programs",
@@ -220,6 +273,14 @@ def main() -> None:
             "| program | period (s) | E, margin 0 (N·s) | E, margin 2 N (N·s) | ΔE | η, margin 0 | η, margin 2 N | sweep CPU (s) | baseline sweep CPU (s) |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
             *costs,
+            "",
+            f"Fault scenarios, the same seeds (each from {FAULT_LEAD_S:g} s before the onset, "
+            f"{FAULT_S:g} s): runs that end held at rest with a constant force and the simulated "
+            f"leg's shear during the hold ≤ {25 + ACTUAL_TOLERANCE_N:g} N, and that shear's peak.",
+            "",
+            "| program | scenario | held within the limit + 2 N | peak simulated shear while held (N) |",
+            "|---|---|---:|---:|",
+            *faults,
             "",
             f"Total wall time {time.perf_counter() - total:.0f} s (designs included unless reused), "
             "the two programs in parallel.",

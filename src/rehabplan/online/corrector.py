@@ -391,20 +391,6 @@ class Corrector(JointEstimation, Pausing):
             self._warm[: len(states)],
             self.online.force_iterations,
         )
-        plain = self.shear_target_N
-        if not correction.ok and len(states) > 1 and target < plain:
-            # the margins for the unseen (the patient's torque, a recovery's ringing) are room
-            # the two states cannot both have: both certified at the plain target first
-            correction = correct_force(
-                self.knee,
-                states,
-                base,
-                plain,
-                self.shear_limit_N,
-                self.max_force_N,
-                self._warm[: len(states)],
-                self.online.force_iterations,
-            )
         if not correction.ok and len(states) > 1:
             # the two states pull the force apart (a perturbation has moved the leg off the
             # commanded state): the force certified for the leg's own, measured state, the one
