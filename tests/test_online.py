@@ -1356,7 +1356,7 @@ def demo_program():
 @pytest.mark.skipif(
     not os.environ.get(SWEEP_ENV),
     reason=f"about 5 min of CPU per program, beyond CI: `make sweep` (sets {SWEEP_ENV}); "
-    "benchmarks/results/online_sweep.md has the last run (every run meets the criterion)",
+    "benchmarks/results/online_sweep.md has the last run",
 )
 @pytest.mark.parametrize("which", ["program", "demo_program"])
 def test_perturbations_over_seeds_0_to_9_meet_the_issue_criterion(
