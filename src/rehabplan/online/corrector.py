@@ -395,7 +395,7 @@ class Corrector(JointEstimation, Pausing):
             # the two states pull the force apart (a perturbation has moved the leg off the
             # commanded state): the force certified for the leg's own, measured state, the one
             # the knee is in, if the commanded state is within the limit under it too
-            measured = correct_force(
+            alone = correct_force(
                 self.knee,
                 states[:1],
                 base,
@@ -405,12 +405,12 @@ class Corrector(JointEstimation, Pausing):
                 self._warm[:1],
                 self.online.force_iterations,
             )
-            held = measured.states[0] if measured.states else None
-            if measured.ok:
+            held = alone.states[0] if alone.states else None
+            if alone.ok:
                 both = correct_force(
                     self.knee,
                     states,
-                    measured.force_N,
+                    alone.force_N,
                     target,
                     self.shear_limit_N,
                     self.max_force_N,
