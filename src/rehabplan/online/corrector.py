@@ -27,7 +27,10 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    ``knee_shear_N − shear_margin_N``, and ``recovery_margin_N`` lower from a re-plan until
    ``recovery_settle_s`` after the rejoin) both in the measured state and in the commanded state
    (each with the commanded acceleration), by the knee model's force slope
-   (:func:`~rehabplan.online.correction.correct_force`).  Without them a leg
+   (:func:`~rehabplan.online.correction.correct_force`).  The aim is lower still by the
+   first-order shear of the patient's own muscle-torque variability
+   (``torque_deviation_N_m``, :mod:`~rehabplan.online.torque_margin`), which the corrector
+   cannot see, and approaches a changed target with ``force_relax_s``.  Without them a leg
    lagging its target by under a degree carried 2 N·m of plate moment that the certificate
    did not see, and the simulated shear ran 9 N over the certified one.
    When the two states are within ``same_state_deg`` and ``same_state_rad_s`` of each other
@@ -51,8 +54,14 @@ Each :meth:`Corrector.step` (one control period, 1 kHz):
    (:attr:`Corrector.events` and the ``rehabplan.online`` logger).  ``step`` never raises.
 
 Blends accelerate at most ``blend_acceleration_deg_s2`` (a gentle return after a
-perturbation); when the measured and the commanded state cannot both be certified by one
-force, the measured state (where the knee is) is certified alone.
+perturbation).  When the measured and the commanded state cannot both be certified by one
+force (a perturbation has moved the leg off the commanded state and the two pull the force
+apart), the force corrected for the measured state alone, where the knee is, is taken if the
+commanded state is within the limit under it too; otherwise no force found keeps both within
+the limit, and the corrector pauses (or stops) as above.  The logged shear of a command
+(:attr:`Command.knee_shear_N`) is the largest of its certified states'.  Certifying the
+measured state alone used to leave the commanded state uncertified, at up to 34 N of knee
+shear on a quick design's push while the log showed the measured state's 19 N (issue 18).
 """
 
 from __future__ import annotations
@@ -83,6 +92,7 @@ from rehabplan.online.records import STOPPING, Command, Event, Measurement, Stat
 from rehabplan.online.robust_margin import run_time_shear_margin_N
 from rehabplan.online.settings import OnlineSettings
 from rehabplan.online.stopping import Stop
+from rehabplan.online.torque_margin import torque_margin_N
 from rehabplan.program import DesignedProgram
 from rehabplan.units import DEG
 
@@ -208,6 +218,8 @@ class Corrector(JointEstimation, Pausing):
         self.replans = 0
         self._riding_since: float | None = None
         self._recovering_until = -math.inf
+        self._torque_margin = 0.0
+        self._aimed = self.shear_target_N
         # estimator state
         self._ts: float | None = None
         self._t_last: float | None = None
@@ -349,8 +361,10 @@ class Corrector(JointEstimation, Pausing):
             self._set_state(t, State.TRACKING, "rejoined the program")
         if self._blend is not None:
             self._recovering_until = t + self.online.recovery_settle_s
-        target = self.shear_target_N - (
-            self.online.recovery_margin_N if t <= self._recovering_until else 0.0
+        target = self._aim(
+            self.shear_target_N
+            - (self.online.recovery_margin_N if t <= self._recovering_until else 0.0)
+            - self._torque_margin
         )
         q_cmd, qd_cmd, qdd_cmd = reference
         design = self.design_force(t)
@@ -379,8 +393,9 @@ class Corrector(JointEstimation, Pausing):
         )
         if not correction.ok and len(states) > 1:
             # the two states pull the force apart (a perturbation has moved the leg off the
-            # commanded state): certify the leg's own, measured state, the one the knee is in
-            correction = correct_force(
+            # commanded state): the force certified for the leg's own, measured state, the one
+            # the knee is in, if the commanded state is within the limit under it too
+            alone = correct_force(
                 self.knee,
                 states[:1],
                 base,
@@ -390,6 +405,20 @@ class Corrector(JointEstimation, Pausing):
                 self._warm[:1],
                 self.online.force_iterations,
             )
+            held = alone.states[0] if alone.states else None
+            if alone.ok:
+                both = correct_force(
+                    self.knee,
+                    states,
+                    alone.force_N,
+                    target,
+                    self.shear_limit_N,
+                    self.max_force_N,
+                    (self._warm[0] if held is None else held.warm_start, self._warm[1]),
+                    0,  # no steps: both states checked under the measured state's force
+                )
+                if both.ok:
+                    correction = both
         self._warm = tuple(
             s.warm_start if s is not None else w
             for w, s in itertools.zip_longest(self._warm, correction.states)
@@ -408,6 +437,13 @@ class Corrector(JointEstimation, Pausing):
             self._riding_since = None
         self._offset = correction.force_N - design
         self._last_shear = max(correction.shear_N)
+        # the next step's room for the patient's torque variability, at the measured state
+        measured_state = correction.states[0] if correction.states else None
+        self._torque_margin = (
+            0.0
+            if measured_state is None
+            else torque_margin_N(self.knee, measured_state, self.online.torque_deviation_N_m)
+        )
         self._last = self._command(
             t,
             q_cmd,
@@ -418,6 +454,14 @@ class Corrector(JointEstimation, Pausing):
             corrected=any(self._offset.tolist()),
         )
         return self._last
+
+    def _aim(self, target: float) -> float:
+        """The shear the correction aims at this step (N): ``target`` approached with the
+        force's relaxation time constant (``force_relax_s``, one control step of 1 ms), so that
+        a margin switched on or off (a recovery's, the torque margin where a muscle group
+        switches) moves the force smoothly instead of in one control step."""
+        self._aimed = target + self._relax * (self._aimed - target)
+        return self._aimed
 
     def _ride_out(self, t: float, correction: ForceCorrection) -> bool:
         """Whether to go on with a correction that has not brought the predicted shear within

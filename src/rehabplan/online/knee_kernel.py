@@ -306,7 +306,8 @@ def force_slope(
     ``a`` (G,): implicit differentiation of the static optimisation on its active set (see
     :meth:`~rehabplan.online.knee_model.KneeShearModel.slope`).  ``demand_slope`` (7, m) and
     ``reaction_slope`` (3, m) are the muscles' torque demand and the tibia's direct load per
-    unit of each input: the robot's force (m = 3, N/N) or a moment on the foot (N/(N·m))."""
+    unit of each input: the robot's force (m = 3, N/N), a moment on the foot (N/(N·m)) or an
+    extra muscle torque (N/(N·m))"""
     n_groups = a.size
     inputs = demand_slope.shape[1]
     kappa = np.zeros(n_groups)
