@@ -268,12 +268,12 @@ def outer_products(gen, outer):
         Out: the packed outer products.
     """
     n, groups = gen.shape
-    for g in range(groups):
-        p = 0
-        for i in range(n):
-            for j in range(i + 1):
+    p = 0
+    for i in range(n):  # the groups innermost: contiguous rows of ``gen``, a vectorised loop
+        for j in range(i + 1):
+            for g in range(groups):
                 outer[g, p] = gen[i, g] * gen[j, g]
-                p += 1
+            p += 1
 
 
 @compiled
