@@ -186,7 +186,7 @@ def _newton_frame(
         else:
             step = line_step(
                 gen, target, quad, lin, const, lower, upper, lam, mu_value, drive, gradient, d,
-                end, trial_a, change, params,
+                end, trial_a, change, trial_drive, params,
             )  # fmt: skip
             for i in range(n):
                 lam[i] += step * d[i]

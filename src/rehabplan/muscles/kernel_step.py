@@ -353,6 +353,22 @@ def _slope_along(
 
 
 @compiled
+def _switch_points(quad, lin, const, lower, upper, drive, change, out):
+    """Step along the line at which each group leaves (or reaches) its lower bound into ``out``
+    (G,): where ``drive + s change`` crosses ``phi'(lower)``; infinite for a fixed group or one
+    whose drive does not change.  A group switching on from zero force without passive force
+    (``lin`` 0) responds like a square root there, so the slope of the dual has an infinite
+    derivative at that step."""
+    for g in range(change.shape[0]):
+        c = change[g]
+        low = lower[g]
+        if upper[g] > low and c != 0.0:
+            out[g] = (const[g] + low * (lin[g] + low * quad[g]) - drive[g]) / c
+        else:
+            out[g] = math.inf
+
+
+@compiled
 def line_step(
     gen,
     target,
@@ -369,12 +385,20 @@ def line_step(
     end,
     trial_a,
     change,
+    switch,
     params,
 ):
     """Exact line search along ``d`` (where the full step is not good enough): the step whose
     slope has fallen to ``curvature`` of the initial one (Newton's method on the monotone slope,
     safeguarded by the bracket of known signs with Illinois regula falsi, capped at
     ``max_step``).  ``end`` is the slope at the full step, ``trial_a`` its excitations.
+
+    The slope is smooth between the steps at which a group switches on or off
+    (:func:`_switch_points`) and behaves like a square root next to them, where neither Newton
+    nor the secant approaches the root fast.  So where the bracket holds such a step, the next
+    trial is the one nearest the secant's guess (each such trial leaves fewer of them inside);
+    and where an end of the bracket is one, the secant is taken in the square root of the
+    distance from it, exact for a square-root slope.
 
     Parameters
     ----------
@@ -392,8 +416,8 @@ def line_step(
         Slope along ``d`` at the full step.
     trial_a : ndarray, shape (G,)
         The excitations at the full step; overwritten (scratch).
-    change : ndarray, shape (G,)
-        Scratch space (``B^T d``).
+    change, switch : ndarray, shape (G,)
+        Scratch space (``B^T d`` and the switching steps).
     params : tuple of float
         :meth:`~rehabplan.muscles.tolerances.SolverTolerances.kernel_parameters`.
 
@@ -413,11 +437,13 @@ def line_step(
         offset -= mu * d[i] * lam[i]
         quadratic += mu * d[i] * d[i]
     _transpose_product(gen, d, change)
+    _switch_points(quad, lin, const, lower, upper, drive, change, switch)
     wanted = curvature * slope
     if end > 0:
         low, f_low, high, f_high = 1.0, end, math.inf, -math.inf
     else:
         low, f_low, high, f_high = 0.0, slope, 1.0, end
+    low_kink = high_kink = False  # an end of the bracket is a switching step
     step = low
     at, f_at = 1.0, end
     df_at = -quadratic
@@ -431,11 +457,34 @@ def line_step(
         width = high - low if bounded else 0.0
         top = high - 1e-3 * width if bounded else math.inf
         bottom = low + 1e-3 * width
-        if bottom < newton < top:
+        kink = 0.0  # the trial is a switching step: + a group switching on there, - off
+        if bounded:
+            secant = low + f_low * (high - low) / (f_low - f_high)
+            nearest = math.inf
+            for g in range(groups):
+                sg = switch[g]
+                if bottom < sg < top and abs(sg - secant) < abs(nearest - secant):
+                    nearest = sg
+                    kink = change[g]
+            if math.isfinite(nearest):
+                guess = nearest
+            elif low_kink or high_kink:
+                root = math.sqrt(width)
+                if low_kink:
+                    t = root * f_low / (f_low - f_high)
+                    guess = low + t * t
+                else:
+                    t = root * f_high / (f_high - f_low)
+                    guess = high - t * t
+                guess = min(max(guess, bottom), top)
+            elif bottom < newton < top:
+                guess = newton
+            else:
+                guess = min(max(secant, bottom), top)
+        elif bottom < newton < top:
             guess = newton
         else:
-            secant = low + f_low * (high - low) / (f_low - f_high) if bounded else max_step
-            guess = min(max(secant, bottom), top)
+            guess = max_step
         guess = min(guess, max_step)
         value, derivative = _slope_along(
             gen, target, quad, lin, const, lower, upper, drive, change, offset, quadratic, guess,
@@ -448,12 +497,14 @@ def line_step(
         if right:
             low = guess
             f_low = value
+            low_kink = kink > 0  # the square root lies to the right of a switch-on step
             if side > 0:
                 f_high *= 0.5
             side = 1.0
         else:
             high = guess
             f_high = value
+            high_kink = kink < 0  # and to the left of a switch-off step
             if side < 0:
                 f_low *= 0.5
             side = -1.0
