@@ -140,6 +140,11 @@ def _newton_frame(
                 inside = inside and lower[g] <= trial_a[g] <= upper[g]
                 error = max(error, quad[g] * step_g * step_g)
                 largest_drive = max(largest_drive, abs(drive[g]))
+                if weight[g] == 0.0 and lower[g] < upper[g]:  # a group held at a bound: its
+                    # new drive must not pass the marginal cost there (the KKT sign condition)
+                    ag = a[g]
+                    beyond = drive[g] + s - (const[g] + ag * (lin[g] + ag * quad[g]))
+                    error = max(error, beyond if ag <= lower[g] else -beyond)
             largest_marginal = 0.0
             for g in range(groups):
                 ag = trial_a[g]
