@@ -258,7 +258,55 @@ def benchmark_case(frames: Frames, n_reference: int) -> dict[str, float]:
         else float("nan"),
         "feasible": float(feasible.mean()),
         "iterations": float(result.iterations.mean()),
+        "result": result,
     }
+
+
+_BASELINE_RUN = """
+import sys, time, numpy as np
+from rehabplan.muscles import distribute_forces
+data = np.load(sys.argv[1])
+groups = data["groups"] if data["groups"].size else None
+arguments = (data["moment_arms"], data["torques"], data["pcsa"], data["f_min"], data["f_max"])
+distribute_forces(*arguments, groups=groups)
+times = []
+for _ in range(3):
+    start = time.process_time()
+    result = distribute_forces(*arguments, groups=groups)
+    times.append(time.process_time() - start)
+np.savez(sys.argv[2], seconds=min(times), feasible=result.feasible, objective=result.objective,
+         iterations=result.iterations)
+"""
+
+
+def baseline_case(frames: Frames, source: Path, ours: dict[str, float]) -> dict[str, float]:
+    """The kernel rate of another checkout's ``src`` folder on ``frames`` (best of 3 after a
+    first call, in a subprocess), its verdicts and objectives against this tree's
+    (``ours``: :func:`benchmark_case`'s row, with its ``result``)."""
+    result = ours.pop("result")
+    with tempfile.TemporaryDirectory() as folder:
+        given, taken = Path(folder) / "frames.npz", Path(folder) / "result.npz"
+        np.savez(
+            given, moment_arms=frames.moment_arms, torques=frames.torques, pcsa=frames.pcsa,
+            f_min=frames.f_min, f_max=frames.f_max,
+            groups=np.zeros(0, np.intp) if frames.groups is None else frames.groups,
+        )  # fmt: skip
+        env = dict(os.environ, PYTHONPATH=str(source))
+        subprocess.run(
+            [sys.executable, "-c", _BASELINE_RUN, str(given), str(taken)], env=env, check=True
+        )
+        base = np.load(taken)
+        feasible = result.feasible & base["feasible"]
+        return {
+            "fps": frames.torques.shape[0] / float(base["seconds"]),
+            "verdicts": int((result.feasible == base["feasible"]).sum()),
+            "max_rel_diff": float(
+                np.abs(result.objective[feasible] / base["objective"][feasible] - 1.0).max()
+            )
+            if feasible.any()
+            else float("nan"),
+            "iterations": float(base["iterations"].mean()),
+        }
 
 
 _COLD = """
@@ -306,7 +354,12 @@ def cold_start(sources: dict[str, Path | None]) -> ColdStart:
     return out
 
 
-def markdown(rows: dict[str, dict[str, float]], cold: ColdStart) -> str:
+def markdown(
+    rows: dict[str, dict[str, float]],
+    cold: ColdStart,
+    baselines: dict[str, dict[str, float]],
+    label: str,
+) -> str:
     lines = [
         "# Force distribution benchmark",
         "",
@@ -341,6 +394,25 @@ def markdown(rows: dict[str, dict[str, float]], cold: ColdStart) -> str:
             f"{row['max_rel_diff_numpy']:.1e} | {row['max_residual']:.1e} | "
             f"{row['iterations']:.2f} |"
         )
+    if baselines:
+        lines += [
+            "",
+            f"The same batches on the baseline sources ({label}), in the same run (a "
+            "subprocess, best of 3 after a first call, CPU time):",
+            "",
+            "| case | frames/s (baseline) | frames/s (this tree) | speed-up | mean Newton "
+            "iterations (baseline) | (this tree) | verdicts = baseline | max rel. objective "
+            "diff vs baseline |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for name, base in baselines.items():
+            row = rows[name]
+            lines.append(
+                f"| {name} | {base['fps']:,.0f} | {row['ours_fps']:,.0f} | "
+                f"{row['ours_fps'] / base['fps']:.2f}x | {base['iterations']:.2f} | "
+                f"{row['iterations']:.2f} | {base['verdicts']:,}/{row['frames']:,} | "
+                f"{base['max_rel_diff']:.1e} |"
+            )
     lines += [
         "",
         "Cold start of the compiled kernel: fresh processes, each with its own empty "
@@ -363,16 +435,19 @@ def markdown(rows: dict[str, dict[str, float]], cold: ColdStart) -> str:
 
 
 def main() -> None:
-    rows = {
-        name: benchmark_case(leg_frames(N_FRAMES, seed, grouped=grouped), N_REFERENCE)
+    cases = {
+        name: leg_frames(N_FRAMES, seed, grouped=grouped)
         for name, seed, grouped in (
             ("random, ungrouped (27 actuators)", 1, False),
             ("random, 19 groups", 2, True),
         )
     }
     if SEARCH_FRAMES.exists():
-        rows["recorded search frames"] = benchmark_case(search_frames(), N_REFERENCE)
+        cases["recorded search frames"] = search_frames()
+    rows = {name: benchmark_case(frames, N_REFERENCE) for name, frames in cases.items()}
     sources: dict[str, Path | None] = {}
+    baselines: dict[str, dict[str, float]] = {}
+    label = ""
     if "--baseline-src" in sys.argv:  # the src folder of another checkout (`git archive`)
         baseline = Path(sys.argv[sys.argv.index("--baseline-src") + 1])
         label = (
@@ -381,8 +456,11 @@ def main() -> None:
             else str(baseline)
         )
         sources[f"baseline: {label}"] = baseline
+        baselines = {name: baseline_case(cases[name], baseline, rows[name]) for name in rows}
+    for row in rows.values():
+        row.pop("result", None)
     sources["this tree"] = None
-    text = markdown(rows, cold_start(sources))
+    text = markdown(rows, cold_start(sources), baselines, label)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(text)
     print(text)

@@ -3,7 +3,9 @@
 One plan and a batch of 100 plans at 200 samples per cycle, for the standard adult, single
 thread.  Plans are drawn inside the search space from a fixed seed; plans whose paths break a
 limit skip the physics, so both the raw rate (all plans) and the physics rate (plans that
-passed) are reported.  Writes ``benchmarks/results/evaluate.md``.
+passed) are reported.  ``--before SRC`` times the same cases on another checkout's ``src``
+folder in the same run; ``--design-seed N`` also runs one default design (standard adult,
+CMA-ES, seed N) in a fresh process on each.  Writes ``benchmarks/results/evaluate.md``.
 """
 
 from __future__ import annotations
@@ -113,6 +115,32 @@ def before_timings(src: Path) -> dict[str, float]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+_DESIGN_RUN = """
+import json, sys, time
+import rehabplan as rp
+from rehabplan.designer import design
+start = time.process_time()
+program = design(rp.Patient(1.75, 70.0, "male"), seed=int(sys.argv[1]))
+print(json.dumps({"cpu": time.process_time() - start, "E": program.designed.indices.E,
+                  "feasible": bool(program.designed.feasible),
+                  "evaluations": program.search.evaluations}))
+"""
+
+
+def design_run(src: Path | None, seed: int) -> dict[str, float]:
+    """One default design (standard adult, CMA-ES, ``seed``) in a fresh subprocess on the
+    package in ``src`` (``None``: this tree): its CPU seconds, E (N·s), feasibility and
+    evaluations."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
+    out = subprocess.run(
+        [sys.executable, "-c", _DESIGN_RUN, str(seed)], env=env, check=True,
+        capture_output=True, text=True,
+    )  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def _row(name: str, key: str, plans: int, now: dict, before: dict | None) -> str:
     """A table row: CPU time (ms below a second) and plans/s, now and before."""
 
@@ -127,9 +155,18 @@ def _row(name: str, key: str, plans: int, now: dict, before: dict | None) -> str
     return cells
 
 
-def main(before_src: Path | None = None) -> str:
+def main(before_src: Path | None = None, design_seed: int | None = None) -> str:
     before = None if before_src is None else before_timings(before_src)
     now = timings()
+    designs = (
+        {}
+        if design_seed is None
+        else {
+            label: design_run(src, design_seed)
+            for label, src in (("before", before_src), ("this tree", None))
+            if label == "this tree" or src is not None
+        }
+    )
     model = rp.build_model(rp.Patient(1.75, 70.0))
     settings = Settings()
     space = plan_space(model, settings)
@@ -189,6 +226,20 @@ def main(before_src: Path | None = None) -> str:
             f"The *before* columns are the same cases in the same run on {BEFORE_LABEL or 'the previous sources'} "
             "(a subprocess; `--before SRC`).",
         ]
+    if designs:
+        lines += [
+            "",
+            f"One default design (standard adult, CMA-ES, seed {design_seed}), each in a fresh "
+            "process, CPU seconds (`time.process_time`):",
+            "",
+            "| sources | CPU (s) | E (N·s) | feasible | evaluations |",
+            "|---|---:|---:|---|---:|",
+        ]
+        for label, row in designs.items():
+            lines.append(
+                f"| {label} | {row['cpu']:.1f} | {row['E']:,.1f} | {row['feasible']} | "
+                f"{row['evaluations']:,} |"
+            )
     lines += [
         "",
         f"Target: ≥ 200 plans/s on the search grid, ≥ 60 at 200 samples (a generation of the paper's GA in < 0.5 s). Machine: {platform.machine()}, "
@@ -208,9 +259,12 @@ if __name__ == "__main__":
     parser.add_argument("--before", type=Path, help="src folder of the package to compare with")
     parser.add_argument("--before-label", default="", help="how the results name it")
     parser.add_argument("--json", action="store_true", help="print the timings as JSON only")
+    parser.add_argument(
+        "--design-seed", type=int, help="also time one default design with this seed"
+    )
     args = parser.parse_args()
     if args.json:
         print(json.dumps(timings()))
     else:
         BEFORE_LABEL = args.before_label
-        print(main(args.before))
+        print(main(args.before, args.design_seed))
