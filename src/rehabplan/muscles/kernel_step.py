@@ -395,10 +395,10 @@ def line_step(
 
     The slope is smooth between the steps at which a group switches on or off
     (:func:`_switch_points`) and behaves like a square root next to them, where neither Newton
-    nor the secant approaches the root fast.  So where the bracket holds such a step, the next
-    trial is the one nearest the secant's guess (each such trial leaves fewer of them inside);
-    and where an end of the bracket is one, the secant is taken in the square root of the
-    distance from it, exact for a square-root slope.
+    nor the secant approaches the root fast.  So where Newton's step leaves the bracket and the
+    bracket holds such a step, the next trial is the one nearest the secant's guess (each such
+    trial leaves fewer of them inside); and where an end of the bracket is one, the secant is
+    taken in the square root of the distance from it, exact for a square-root slope.
 
     Parameters
     ----------
@@ -437,7 +437,7 @@ def line_step(
         offset -= mu * d[i] * lam[i]
         quadratic += mu * d[i] * d[i]
     _transpose_product(gen, d, change)
-    _switch_points(quad, lin, const, lower, upper, drive, change, switch)
+    located = False  # the switching steps are found where first needed
     wanted = curvature * slope
     if end > 0:
         low, f_low, high, f_high = 1.0, end, math.inf, -math.inf
@@ -458,7 +458,12 @@ def line_step(
         top = high - 1e-3 * width if bounded else math.inf
         bottom = low + 1e-3 * width
         kink = 0.0  # the trial is a switching step: + a group switching on there, - off
-        if bounded:
+        if bottom < newton < top:
+            guess = newton
+        elif bounded:
+            if not located:
+                _switch_points(quad, lin, const, lower, upper, drive, change, switch)
+                located = True
             secant = low + f_low * (high - low) / (f_low - f_high)
             nearest = math.inf
             for g in range(groups):
@@ -477,12 +482,8 @@ def line_step(
                     t = root * f_high / (f_high - f_low)
                     guess = high - t * t
                 guess = min(max(guess, bottom), top)
-            elif bottom < newton < top:
-                guess = newton
             else:
                 guess = min(max(secant, bottom), top)
-        elif bottom < newton < top:
-            guess = newton
         else:
             guess = max_step
         guess = min(guess, max_step)
