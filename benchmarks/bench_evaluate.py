@@ -230,7 +230,9 @@ def main(before_src: Path | None = None, design_seed: int | None = None) -> str:
         lines += [
             "",
             f"One default design (standard adult, CMA-ES, seed {design_seed}), each in a fresh "
-            "process, CPU seconds (`time.process_time`):",
+            "process, CPU seconds (`time.process_time`). A change at the solver's tolerance moves "
+            "the search's path (which plans it evaluates), so these are two different searches; "
+            "`bench_design_replay.py` replays one search's evaluations on both trees:",
             "",
             "| sources | CPU (s) | E (N·s) | feasible | evaluations |",
             "|---|---:|---:|---|---:|",
