@@ -320,3 +320,30 @@ def test_force_scan_keeps_the_motion_and_spans_the_force_box() -> None:
         cells = np.floor((values - space.lower[i]) / (space.upper[i] - space.lower[i]) * m)
         assert len(values) == m and np.array_equal(cells, np.arange(m))
     assert np.all(plans[:, k[0]] > 0.0)  # never the zero force, whose direction is arbitrary
+
+
+def test_motion_scan_moves_one_parameter_over_its_range_and_the_force_near_the_plan() -> None:
+    from rehabplan.designer import FORCE, motion_scan
+    from rehabplan.exercise.plan import plan_space
+    from rehabplan.model.leg import build_model
+
+    settings = settings_from_dict({})
+    space = plan_space(build_model(rp.Patient(1.75, 70.0)), settings)
+    x = space.lower + 0.3 * (space.upper - space.lower)
+    x[space.names.index("initial_force_rz_rad")] = np.deg2rad(170.0)  # near the box's seam
+    name, levels, force_levels = "alpha_hip_flexion_rad", 6, (3, 5, 2)
+    plans = motion_scan(space, x, name, levels, force_levels)
+    i, k = space.names.index(name), [space.names.index(f) for f in FORCE]
+    kept = [j for j in range(space.size) if j != i and j not in k]
+    assert plans.shape == (levels, 30, space.size)
+    assert np.all(plans >= space.lower) and np.all(plans <= space.upper)
+    assert np.array_equal(plans[..., kept], np.broadcast_to(x[kept], (levels, 30, len(kept))))
+    values = plans[:, 0, i]  # one value per block, each in its own cell of the range
+    assert np.all(plans[..., i] == values[:, None])
+    cells = np.floor((values - space.lower[i]) / (space.upper[i] - space.lower[i]) * levels)
+    assert np.array_equal(cells, np.arange(levels))
+    forces = plans[0][:, k]  # the same forces at every level, around the plan's own
+    assert np.array_equal(plans[..., k], np.broadcast_to(forces, (levels, 30, 3)))
+    assert np.isclose(np.median(forces[:, 0]), x[k[0]])
+    turn = np.angle(np.exp(1j * (forces[:, 1] - x[k[1]])))  # about z, across the seam
+    assert np.max(np.abs(turn)) <= np.deg2rad(30.0) + 1e-12 and np.any(forces[:, 1] < 0.0)

@@ -2,8 +2,8 @@
 
 :func:`search_evidence` reads a :class:`~rehabplan.search.SearchResult` (the last improvements
 of the best feasible E, each run's best, the finalists on both grids); :func:`convergence`
-says whether the polish and one further restart each improved E by less than
-:data:`CONVERGED_GAIN`.  :func:`rehabplan.designer.design` writes both into the program's
+says whether the polish, one further restart and the last pass of the motion stage each
+improved E by less than :data:`CONVERGED_GAIN`.  :func:`rehabplan.designer.design` writes both into the program's
 evidence.
 """
 
@@ -33,21 +33,32 @@ def convergence(evidence: dict) -> dict[str, object]:
     evidence : dict
         :func:`search_evidence` with its ``polish`` record.
 
+    With the motion stage (``cmaes.motion_scan_levels`` > 0), its last pass must also have
+    raised E by less than :data:`CONVERGED_GAIN` (``motion_gain``: a further scan of every
+    motion parameter, the force re-scanned at each level, and a polish found nothing better).
+    The restart over the force was made before the motion stage: when a pass moved the plan, the
+    restart's evidence is for the plan before it, and the last pass's (which re-scans the force
+    near the plan's at every level) for the program.
+
     Returns
     -------
     dict
-        ``polish_gain`` and ``restart_gain`` (relative; the latter ``None`` when no restart ran
-        or its scan found no feasible plan) and ``converged``.
+        ``polish_gain``, ``restart_gain`` (relative; ``None`` when no restart ran or its scan
+        found no feasible plan), ``motion_gain`` (``None`` without the motion stage) and
+        ``converged``.
     """
     polish_gain = evidence["polish"]["polish_gain"]
     restart_gain = evidence["polish"]["restart_gain"]
+    motion_gain = evidence["polish"].get("motion_gain")
     return {
         "polish_gain": polish_gain,
         "restart_gain": restart_gain,
+        "motion_gain": motion_gain,
         "converged": bool(
             polish_gain < CONVERGED_GAIN
             and restart_gain is not None
             and restart_gain < CONVERGED_GAIN
+            and (motion_gain is None or motion_gain < CONVERGED_GAIN)
         ),
     }
 

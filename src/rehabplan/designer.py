@@ -446,6 +446,59 @@ def force_scan(space: PlanSpace, x: np.ndarray, levels: tuple[int, int, int]) ->
     return plans
 
 
+MOTION_FORCE_SPAN = (0.4, np.deg2rad(30.0), np.deg2rad(40.0))
+"""Half-widths of the force scanned at each level of the motion stage around the best plan's
+force: ±40 % of its magnitude, ±30° about z, ±40° about y (rad)."""
+
+
+def motion_scan(
+    space: PlanSpace,
+    x: np.ndarray,
+    name: str,
+    levels: int,
+    force_levels: tuple[int, int, int],
+) -> np.ndarray:
+    """The plan ``x`` with the motion parameter ``name`` at every level of its range, and at each
+    level the initial force at every point of a grid around ``x``'s force.
+
+    Parameters
+    ----------
+    space : PlanSpace
+        The search space (bounds in the parameters' units).
+    x : ndarray, shape (n,)
+        A plan whose other motion parameters are kept.
+    name : str
+        The motion parameter scanned (a name of ``space``, not one of :data:`FORCE`).
+    levels : int
+        Levels of ``name``, at the centres of as many equal cells of its range.
+    force_levels : tuple of int
+        Levels of the magnitude (×(1 ± 0.4) of ``x``'s, N), the angle about z (±30°, turned into
+        the box) and the angle about y (±40°, clipped to the box), each evenly spaced over its
+        span (:data:`MOTION_FORCE_SPAN`; one level: ``x``'s own).
+
+    Returns
+    -------
+    ndarray, shape (levels, prod(force_levels), n)
+        The scanned plans, in the search box, one block per level of ``name``.
+    """
+    i = space.names.index(name)
+    k = [space.names.index(force) for force in FORCE]
+    x = np.asarray(x, dtype=float)
+    axes = []
+    for j, m, span in zip(k, force_levels, MOTION_FORCE_SPAN, strict=True):
+        offsets = np.linspace(-1.0, 1.0, m) if m > 1 else np.zeros(1)
+        axes.append(x[j] * (1.0 + span * offsets) if j == k[0] else x[j] + span * offsets)
+    forces = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(FORCE))
+    low, high = space.lower[k[1]], space.upper[k[1]]
+    if high - low >= 2.0 * np.pi * (1.0 - 1e-12):
+        forces[:, 1] = low + np.mod(forces[:, 1] - low, 2.0 * np.pi)
+    values = space.lower[i] + (space.upper[i] - space.lower[i]) * (np.arange(levels) + 0.5) / levels
+    plans = np.repeat(np.repeat(x[None, None, :], levels, axis=0), len(forces), axis=1)
+    plans[:, :, i] = values[:, None]
+    plans[:, :, k] = forces[None, :, :]
+    return np.clip(plans, space.lower, space.upper)
+
+
 def _gain(new: float, old: float) -> float:
     """Relative gain of E from ``old`` to ``new`` (N·s each), relative to ``|old|`` (to 1 N·s
     when ``old`` is smaller)."""
@@ -462,17 +515,7 @@ def _restart(
     and polished E, the gain over ``fitness``) and the evaluations; no stages when no scanned
     plan is feasible."""
     scanned = force_scan(dense.space, x, settings.cmaes.force_scan)
-    results = evaluate_plans(
-        dense.space.plans(scanned),
-        dense.model,
-        dense.settings,
-        context=dense.context,
-        refine=dense.refiner,
-    )
-    violation = np.array([r.violation for r in results]) + dense._robust(results)
-    feasible = [
-        r for r, v in zip(results, violation, strict=True) if v == 0.0 and isinstance(r, Evaluation)
-    ]
+    feasible = _feasible(dense, scanned)
     evaluations = len(scanned)
     k = [dense.space.names.index(name) for name in FORCE]
     starts: dict[float, Evaluation] = {}  # the best scanned plan of each magnitude
@@ -498,6 +541,69 @@ def _restart(
     return best, record, evaluations
 
 
+def _feasible(dense: DesignProblem, plans: np.ndarray) -> list[Evaluation]:
+    """The evaluations of ``plans`` (P, n) on ``dense``'s grid that are feasible (on the robust
+    scenarios too, if any)."""
+    results = evaluate_plans(
+        dense.space.plans(plans),
+        dense.model,
+        dense.settings,
+        context=dense.context,
+        refine=dense.refiner,
+    )
+    violation = np.array([r.violation for r in results]) + dense._robust(results)
+    return [
+        r for r, v in zip(results, violation, strict=True) if v == 0.0 and isinstance(r, Evaluation)
+    ]
+
+
+def _motion_pass(
+    dense: DesignProblem, x: np.ndarray, fitness: float, settings: Settings
+) -> tuple[list[Stage], dict[str, object], int]:
+    """One pass of the motion stage from the best plan ``x`` (E ``fitness``): for each parameter
+    of ``cmaes.motion_scan`` in turn, the scan of its levels with the force re-scanned at each
+    (:func:`motion_scan`), and the polish (:func:`_polish_one`) of the best feasible plans of
+    the ``cmaes.motion_scan_starts`` best levels, each kept when it raises the best E (the next
+    parameter is scanned from the best plan so far).  Returns the stages that raised it (in
+    order), the record (per parameter: each level's value and best scanned E, the polished
+    levels and their E; the pass's gain over ``fitness``) and the evaluations."""
+    cm = settings.cmaes
+    stages: list[Stage] = []
+    scans: list[dict[str, object]] = []
+    evaluations = 0
+    best_x, best_e = np.asarray(x, dtype=float), float(fitness)
+    for name in (n for n in cm.motion_scan if n in dense.space.names):
+        i = dense.space.names.index(name)
+        plans = motion_scan(dense.space, best_x, name, cm.motion_scan_levels, cm.motion_scan_force)
+        evaluations += plans.shape[0] * plans.shape[1]
+        tops: list[Evaluation] = []
+        for block in plans:
+            feasible = _feasible(dense, block)
+            if feasible:
+                tops.append(max(feasible, key=lambda r: r.indices.E))
+        record: dict[str, object] = {
+            "parameter": name,
+            "levels": [
+                {"value": float(dense.space.vector(_plan_of(t))[i]), "E_scan": t.indices.E}
+                for t in tops
+            ],
+        }
+        starts = []
+        for start in sorted(tops, key=lambda r: -r.indices.E)[: cm.motion_scan_starts]:
+            polished, results = _polish_one(
+                MarginDesignProblem.around(dense, start), start, settings
+            )
+            evaluations += sum(r.evaluations for r in results)
+            value = float(dense.space.vector(_plan_of(start))[i])
+            starts.append({"value": value, "E_polished": polished[-1][2]})
+            if polished[-1][2] > best_e:
+                stages += [(f"{name} {value:.4g} {stage}", px, e) for stage, px, e in polished]
+                best_x, best_e = polished[-1][1], polished[-1][2]
+        scans.append(record | {"polished": starts})
+    gain = _gain(best_e, fitness)
+    return stages, {"scans": scans, "gain": gain, "evaluations": evaluations}, evaluations
+
+
 def _polished(
     candidates: list[Evaluation],
     space: PlanSpace,
@@ -508,7 +614,8 @@ def _polished(
     """Polish of the ``cmaes.polish_finalists`` best densely feasible plans on the program's own
     grid (:func:`_polish_one`), then up to ``cmaes.force_restarts`` restarts over the initial
     force (:func:`_restart`), until one improves E by less than
-    :data:`~rehabplan.design_evidence.CONVERGED_GAIN`.
+    :data:`~rehabplan.design_evidence.CONVERGED_GAIN`, then up to ``cmaes.motion_scan_rounds``
+    passes of the motion stage (:func:`_motion_pass`) until one improves E by less than that.
 
     Returns
     -------
@@ -516,8 +623,9 @@ def _polished(
         Every stage that raised the best E, best first (the program is the first that passes
         :func:`_first_passing`), and the record: E before and after, evaluations, whether the
         polishes converged, the accepted moves of the best polish, every polished finalist's
-        E, each restart, and the stopping rule's gains (``polish_gain``: the last stage of the
-        best polish; ``restart_gain``: the last restart, ``None`` without one).
+        E, each restart, each pass of the motion stage, and the stopping rule's gains
+        (``polish_gain``: the last stage of the best polish; ``restart_gain``: the last restart,
+        ``None`` without one; ``motion_gain``: the last motion pass, ``None`` without one).
     """
     cm = settings.cmaes
     context = Context.build(model, settings, least_squares=False)
@@ -552,6 +660,17 @@ def _polished(
             polish_gain = _gain(restarted[-1][2], restarted[-2][2])
         if not restarted or _gain(restarted[-1][2], fitness) < CONVERGED_GAIN:
             break
+    motion: list[dict[str, object]] = []
+    for _ in range(cm.motion_scan_rounds if cm.motion_scan_levels else 0):
+        _, x, fitness = max(chain, key=lambda stage: stage[2])
+        moved, record, evaluations = _motion_pass(dense, x, fitness, settings)
+        total += evaluations
+        motion.append(record)
+        chain += [(f"motion {len(motion)} {name}", x, e) for name, x, e in moved]
+        if moved:
+            polish_gain = _gain(moved[-1][2], moved[-2][2])
+        if not moved or _gain(moved[-1][2], fitness) < CONVERGED_GAIN:
+            break
     distinct: list[Stage] = []
     for stage in chain:  # each stage that raised the best E so far
         if stage[2] > (distinct[-1][2] if distinct else unpolished):
@@ -559,7 +678,7 @@ def _polished(
     polished = distinct[-1][2] if distinct else unpolished
     restart_gain = restarts[-1]["gain"] if restarts else None
     record = {
-        "method": "compass+cobyqa+compass, restarted over the initial force",
+        "method": "compass+cobyqa+compass, restarted over the initial force, then the motion stage",
         "E_unpolished": unpolished,
         "E_polished": polished,
         "evaluations": total,
@@ -567,8 +686,10 @@ def _polished(
         "improvements": [{"evaluations": n, "E": e} for n, e in improvements],
         "finalists": runs,
         "restarts": restarts,
+        "motion": motion,
         "polish_gain": polish_gain,
         "restart_gain": restart_gain,
+        "motion_gain": motion[-1]["gain"] if motion else None,
     }
     return distinct[::-1], record
 

@@ -326,6 +326,23 @@ class CMAESSettings(Record):
     force_scan_starts: int = Field(1, ge=1, le=64)
     """Scanned plans each restart polishes: the best feasible one of each force magnitude,
     best first (the best polished one is kept)."""
+    motion_scan: tuple[str, ...] = ("alpha_hip_flexion_rad",)
+    """Motion parameters the motion stage scans after the restarts over the force, one after
+    the other (names of the plan space; a name the exercise's plan space lacks is skipped): the
+    seeds' programs differ in the motion, mostly the hip's amplitude, where a local polish
+    cannot follow because the feasible force moves with it (issue 13)."""
+    motion_scan_levels: int = Field(24, ge=0, le=256)
+    """Levels of each motion parameter scanned, at the centres of as many equal cells of its
+    search range, each with the force re-scanned near the best plan's (0: no motion stage)."""
+    motion_scan_force: tuple[int, int, int] = (5, 7, 5)
+    """Levels of the force scanned at each motion level: magnitudes (×0.6 to ×1.4 of the best
+    plan's), angles about z (±30°) and about y (±40°) around the best plan's force."""
+    motion_scan_starts: int = Field(3, ge=1, le=256)
+    """Levels of each motion parameter whose best scanned plan is polished, best first (the
+    best polished plan is kept): the best scanned level is often not the best polished one."""
+    motion_scan_rounds: int = Field(1, ge=1, le=10)
+    """Passes of the motion stage over its parameters; a pass that raises E by less than
+    0.1 % ends the stage (the stopping rule's evidence that the motion has settled)."""
 
     @model_validator(mode="after")
     def _polish_steps(self) -> CMAESSettings:
@@ -335,6 +352,8 @@ class CMAESSettings(Record):
             raise ValueError("polish_min_radius must not exceed polish_radius")
         if not all(1 <= levels <= 64 for levels in self.force_scan):
             raise ValueError("force_scan levels must each be in [1, 64]")
+        if not all(1 <= levels <= 64 for levels in self.motion_scan_force):
+            raise ValueError("motion_scan_force levels must each be in [1, 64]")
         return self
 
 
