@@ -196,6 +196,10 @@ def test_convergence_needs_a_small_polish_gain_and_a_restart_that_did_not_help()
     assert not convergence(evidence(2e-3, 0.0))["converged"]  # the polish still gained
     assert not convergence(evidence(0.0, 0.05))["converged"]  # the restart gained
     assert not convergence(evidence(0.0, None))["converged"]  # no restart to confirm it
+    moved = evidence(5e-4, -2e-4)
+    moved["polish"]["motion_gain"] = 4e-3  # the motion stage's last pass still gained
+    assert not convergence(moved)["converged"] and convergence(moved)["motion_gain"] == 4e-3
+    assert convergence(evidence(5e-4, -2e-4))["motion_gain"] is None  # no motion stage
 
 
 @pytest.mark.parametrize("seed", SEEDS[:2])
@@ -208,6 +212,9 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
             "polish_ridge_max_evaluations": 40,
             "force_restarts": 2,
             "force_scan": [4, 8, 5],  # coarse: what is asserted holds for any scan
+            "motion_scan_levels": 6,
+            "motion_scan_force": [3, 3, 2],
+            "motion_scan_starts": 2,
         },
         "exercise": {"samples_per_cycle": 64, "search_samples_per_cycle": 32},
         "search": QUICK["search"],
@@ -233,12 +240,22 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert polish["kept"] == (polish["kept_stage"] is not None)
     assert polish["method"].startswith("compass+cobyqa+compass") and polish["evaluations"] > 0
     assert 1 <= len(polish["restarts"]) <= 2  # cmaes.force_restarts
+    # the motion stage: one pass (cmaes.motion_scan_rounds), its polished levels never above
+    # the program's polished E, the pass's gain the one the verdict reads
+    (motion,) = polish["motion"]
+    (scan,) = motion["scans"]
+    assert scan["parameter"] == "alpha_hip_flexion_rad" and len(scan["levels"]) <= 6
+    assert len(scan["polished"]) == min(2, len(scan["levels"]))
+    assert all(p["E_polished"] <= polish["E_polished"] + slack for p in scan["polished"])
+    assert motion["gain"] >= 0.0 and motion["evaluations"] >= 6 * 18
     verdict = search["convergence"]
     assert verdict["restart_gain"] == polish["restarts"][-1]["gain"]
+    assert verdict["motion_gain"] == motion["gain"]
     assert verdict["converged"] == (
         verdict["polish_gain"] < 1e-3
         and verdict["restart_gain"] is not None
         and verdict["restart_gain"] < 1e-3
+        and verdict["motion_gain"] < 1e-3
     )
     assert all(f["feasible_dense"] for f in search["finalists"])
     rate = search["rate_certificate"]  # recorded whether or not this coarse design passes it
