@@ -137,8 +137,9 @@ def table(rows: list[dict], header: str) -> str:
         "best finalist's; grid gap is the largest |E_search − E_dense| / |E_dense| over the densely "
         "feasible finalists; evaluations include the polish's; evaluations and time to best are when "
         "the search first reached its own best (the polish and its restarts over the initial force "
-        "come after); converged is the stopping rule's verdict (the polish's last stage and one "
-        "further restart over the initial force each raised E by less than 0.1 %).",
+        "come after); converged is the stopping rule's verdict (the polish's last stage, one "
+        "further restart over the initial force and the motion stage's last pass each raised E by "
+        "less than 0.1 %).",
         "",
         "| patient | optimiser | seed | E (N·s) | before polish | grid gap | feasible | evaluations "
         "| evaluations to best | time to best (s) | wall (s) | CPU (s) | η designed | peak shear (N) "
