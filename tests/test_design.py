@@ -196,6 +196,10 @@ def test_convergence_needs_a_small_polish_gain_and_a_restart_that_did_not_help()
     assert not convergence(evidence(2e-3, 0.0))["converged"]  # the polish still gained
     assert not convergence(evidence(0.0, 0.05))["converged"]  # the restart gained
     assert not convergence(evidence(0.0, None))["converged"]  # no restart to confirm it
+    moved = evidence(5e-4, -2e-4)
+    moved["polish"]["motion_gain"] = 4e-3  # the motion stage's last pass still gained
+    assert not convergence(moved)["converged"] and convergence(moved)["motion_gain"] == 4e-3
+    assert convergence(evidence(5e-4, -2e-4))["motion_gain"] is None  # no motion stage
 
 
 @pytest.mark.parametrize("seed", SEEDS[:2])
@@ -208,6 +212,9 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
             "polish_ridge_max_evaluations": 40,
             "force_restarts": 2,
             "force_scan": [4, 8, 5],  # coarse: what is asserted holds for any scan
+            "motion_scan_levels": 6,
+            "motion_scan_force": [3, 3, 2],
+            "motion_scan_starts": 2,
         },
         "exercise": {"samples_per_cycle": 64, "search_samples_per_cycle": 32},
         "search": QUICK["search"],
@@ -233,12 +240,22 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert polish["kept"] == (polish["kept_stage"] is not None)
     assert polish["method"].startswith("compass+cobyqa+compass") and polish["evaluations"] > 0
     assert 1 <= len(polish["restarts"]) <= 2  # cmaes.force_restarts
+    # the motion stage: one pass (cmaes.motion_scan_rounds), its polished levels never above
+    # the program's polished E, the pass's gain the one the verdict reads
+    (motion,) = polish["motion"]
+    (scan,) = motion["scans"]
+    assert scan["parameter"] == "alpha_hip_flexion_rad" and len(scan["levels"]) <= 6
+    assert len(scan["polished"]) == min(2, len(scan["levels"]))
+    assert all(p["E_polished"] <= polish["E_polished"] + slack for p in scan["polished"])
+    assert motion["gain"] >= 0.0 and motion["evaluations"] >= 6 * 18
     verdict = search["convergence"]
     assert verdict["restart_gain"] == polish["restarts"][-1]["gain"]
+    assert verdict["motion_gain"] == motion["gain"]
     assert verdict["converged"] == (
         verdict["polish_gain"] < 1e-3
         and verdict["restart_gain"] is not None
         and verdict["restart_gain"] < 1e-3
+        and verdict["motion_gain"] < 1e-3
     )
     assert all(f["feasible_dense"] for f in search["finalists"])
     rate = search["rate_certificate"]  # recorded whether or not this coarse design passes it
@@ -320,3 +337,30 @@ def test_force_scan_keeps_the_motion_and_spans_the_force_box() -> None:
         cells = np.floor((values - space.lower[i]) / (space.upper[i] - space.lower[i]) * m)
         assert len(values) == m and np.array_equal(cells, np.arange(m))
     assert np.all(plans[:, k[0]] > 0.0)  # never the zero force, whose direction is arbitrary
+
+
+def test_motion_scan_moves_one_parameter_over_its_range_and_the_force_near_the_plan() -> None:
+    from rehabplan.designer import FORCE, motion_scan
+    from rehabplan.exercise.plan import plan_space
+    from rehabplan.model.leg import build_model
+
+    settings = settings_from_dict({})
+    space = plan_space(build_model(rp.Patient(1.75, 70.0)), settings)
+    x = space.lower + 0.3 * (space.upper - space.lower)
+    x[space.names.index("initial_force_rz_rad")] = np.deg2rad(170.0)  # near the box's seam
+    name, levels, force_levels = "alpha_hip_flexion_rad", 6, (3, 5, 2)
+    plans = motion_scan(space, x, name, levels, force_levels)
+    i, k = space.names.index(name), [space.names.index(f) for f in FORCE]
+    kept = [j for j in range(space.size) if j != i and j not in k]
+    assert plans.shape == (levels, 30, space.size)
+    assert np.all(plans >= space.lower) and np.all(plans <= space.upper)
+    assert np.array_equal(plans[..., kept], np.broadcast_to(x[kept], (levels, 30, len(kept))))
+    values = plans[:, 0, i]  # one value per block, each in its own cell of the range
+    assert np.all(plans[..., i] == values[:, None])
+    cells = np.floor((values - space.lower[i]) / (space.upper[i] - space.lower[i]) * levels)
+    assert np.array_equal(cells, np.arange(levels))
+    forces = plans[0][:, k]  # the same forces at every level, around the plan's own
+    assert np.array_equal(plans[..., k], np.broadcast_to(forces, (levels, 30, 3)))
+    assert np.isclose(np.median(forces[:, 0]), x[k[0]])
+    turn = np.angle(np.exp(1j * (forces[:, 1] - x[k[1]])))  # about z, across the seam
+    assert np.max(np.abs(turn)) <= np.deg2rad(30.0) + 1e-12 and np.any(forces[:, 1] < 0.0)
