@@ -361,10 +361,17 @@ def _densely_feasible(
         nominal_ok = isinstance(evaluations[0], Evaluation) and evaluations[0].feasible
         fails = ", and it breaks a limit on too many of them" if nominal_ok else ""
         margin = f" (the shear {robust.margin_N:g} N below its limit)" if robust.margin_N else ""
-        detail += (
-            f"; robust design: a plan must also keep the limits{margin} on {robust.required} of "
-            f"{len(robust.contexts)} robust scenarios{fails}"
-        )
+        if robust.kappa is None:
+            demand = (
+                f"the limits{margin} on {robust.required} of {len(robust.contexts)} robust "
+                "scenarios"
+            )
+        else:
+            demand = (
+                f"the {len(robust.contexts)} robust scenarios' mean + {robust.kappa:g} SD of the "
+                f"knee shear within its limit{margin}"
+            )
+        detail += f"; robust design: a plan must also keep {demand}{fails}"
     raise InfeasibleError(
         f"no plan satisfies every constraint after {result.evaluations} evaluations "
         f"({result.termination_reason}); none of the {len(finalists)} best plans found is feasible "

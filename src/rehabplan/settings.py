@@ -331,9 +331,11 @@ class CMAESSettings(Record):
     the other (names of the plan space; a name the exercise's plan space lacks is skipped): the
     seeds' programs differ in the motion, mostly the hip's amplitude, where a local polish
     cannot follow because the feasible force moves with it (issue 13)."""
-    motion_scan_levels: int = Field(24, ge=0, le=256)
+    motion_scan_levels: int = Field(0, ge=0, le=256)
     """Levels of each motion parameter scanned, at the centres of as many equal cells of its
-    search range, each with the force re-scanned near the best plan's (0: no motion stage)."""
+    search range, each with the force re-scanned near the best plan's (0, the default: no
+    motion stage; 24 measured: median E +1.3 % on the standard adult's seeds 0-4 for 1.8x the
+    CPU, the seeds' spread unchanged)."""
     motion_scan_force: tuple[int, int, int] = (5, 7, 5)
     """Levels of the force scanned at each motion level: magnitudes (×0.6 to ×1.4 of the best
     plan's), angles about z (±30°) and about y (±40°) around the best plan's force."""
