@@ -180,6 +180,10 @@ class RobotSettings(Record):
     """Further room below the shear limit that the design keeps for the online corrector (N):
     the program's force aims at ``knee_shear_N − shear_margin_N − online_margin_N``, so that a
     perturbation can be corrected without leaving the limit."""
+    torque_margin_N_m: Finite = Field(0.0, ge=0.0, le=20.0)
+    """Extra muscle torque of the patient at the exercised DOFs (Euclidean norm, N·m) that the
+    designed force is robust to at first order: each frame aims at that target minus the
+    shear's rise under the worst such torque (:mod:`rehabplan.robot.torque_margin`); 0 is off."""
     max_update_steps: int = Field(10, ge=1, le=1000)
     """Eq. 7 update steps before the exact fallback takes over."""
     max_exact_steps: int = Field(10, ge=1, le=1000)

@@ -25,9 +25,10 @@ from rehabplan.exercise.quintic import QuinticCycle, quintic_cycle
 from rehabplan.model.analysis import MotionAnalysis
 from rehabplan.model.leg import LegModel
 from rehabplan.model.schema import N_DOF
-from rehabplan.robot.force_design import ForceDesign, design_force
+from rehabplan.robot.force_design import ForceDesign
 from rehabplan.robot.force_direction import force_direction
 from rehabplan.robot.muscle_solve import MuscleModel, torque_capacity_excess
+from rehabplan.robot.torque_margin import design_force_with_torque_margin
 from rehabplan.settings import Settings
 
 TORQUE_SCALE_N_M = 10.0
@@ -117,11 +118,13 @@ def evaluate_plans(
     if kept.size:
         rows = (kept[:, None] * n + np.arange(n)).ravel()
         part = analysis if kept.size == p else analysis.take(rows)
-        design = design_force(
+        design, _ = design_force_with_torque_margin(
             part,
             context.muscles,
             f0[rows],
             s.limits.knee_shear_N,
+            radius_N_m=s.robot.torque_margin_N_m,
+            dofs=np.array([model.dof_names.index(j) for j in s.exercise.joints]),
             max_force_N=s.robot.max_force_N,
             margin_N=s.robot.shear_margin_N + s.robot.online_margin_N,
             max_update_steps=s.robot.max_update_steps,

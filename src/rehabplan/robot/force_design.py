@@ -113,7 +113,7 @@ def design_force(
     shear_limit_N: float,
     *,
     max_force_N: float,
-    margin_N: float = 0.0,
+    margin_N: float | np.ndarray = 0.0,
     max_update_steps: int = 30,
     max_exact_steps: int = 30,
 ) -> ForceDesign:
@@ -131,8 +131,9 @@ def design_force(
         ‖F_τ‖ limit (N).
     max_force_N : float
         Largest force the robot may apply (N).
-    margin_N : float
-        The design aims at ``limit − margin`` (N).
+    margin_N : float or numpy.ndarray
+        The design aims at ``limit − margin`` (N); an (N,) array sets each frame's own
+        (:mod:`~rehabplan.robot.torque_margin`).
     max_update_steps, max_exact_steps : int
         Caps on the eq. 7 steps and on the exact fallback's steps.
 
@@ -144,9 +145,10 @@ def design_force(
     f0 = np.broadcast_to(np.asarray(f_initial, dtype=float), (n, 3))
     if not np.all(np.isfinite(f0)):
         raise ConfigError("f_initial: non-finite value")
-    if not 0.0 <= margin_N < shear_limit_N:
+    margin = np.broadcast_to(np.asarray(margin_N, dtype=float), (n,))
+    if not np.all((0.0 <= margin) & (margin < shear_limit_N)):
         raise ConfigError(f"margin_N: must be in [0, {shear_limit_N:g}) N, got {margin_N!r}")
-    target = shear_limit_N - margin_N
+    target = shear_limit_N - margin
     norm0 = np.linalg.norm(f0, axis=1)
     u0 = np.where(norm0[:, None] > 0.0, f0 / np.where(norm0 > 0.0, norm0, 1.0)[:, None], 0.0)
     force = f0.copy()
@@ -154,13 +156,14 @@ def design_force(
     iterations = np.zeros(n, dtype=int)
     dist = solve_muscles(analysis, muscles, force, trajectory=True)
     knee = analysis.knee_load(dist.forces, force)
-    tolerance = min(
-        1e-9 * max(1.0, target), margin_N
+    tolerance = np.minimum(
+        1e-9 * np.maximum(1.0, target), margin
     )  # an accepted frame never exceeds the limit itself
     newton = np.zeros(n, dtype=bool)  # frames handed to the exact (Newton) method
     steps_left = np.where(norm0 > 0.0, max_update_steps, 0) + max_exact_steps
     active = np.flatnonzero(knee.shear_magnitude_N > target + tolerance)
     while active.size:
+        aim = target[active]
         sub = analysis.take(active)
         sub_knee = _take_knee(knee, active)
         shear, size = _shear_vector(sub, sub_knee), sub_knee.shear_magnitude_N
@@ -168,7 +171,7 @@ def design_force(
         step = np.zeros((active.size, 3))
         eq7 = ~use_newton
         cosine = np.einsum("ni,ni->n", shear[eq7] / size[eq7, None], u0[active[eq7]])
-        step[eq7] = ((size[eq7] - target) * cosine)[:, None] * u0[active[eq7]]
+        step[eq7] = ((size[eq7] - aim[eq7]) * cosine)[:, None] * u0[active[eq7]]
         if use_newton.any():
             rows = np.flatnonzero(use_newton)
             step[rows] = _newton_step(
@@ -177,7 +180,7 @@ def design_force(
                 _take_solution(dist, active[rows]),
                 shear[rows],
                 size[rows],
-                target,
+                aim[rows],
             )
         trial = force[active] + step
         # a step starts the solve from the last accepted solution's multipliers, but cold (NaN)
@@ -189,7 +192,7 @@ def design_force(
         trial_dist = solve_muscles(sub, muscles, trial, start=start)
         trial_knee = sub.knee_load(trial_dist.forces, trial)
         # accept a step only if it removes at least a tenth of the excess
-        better = trial_knee.shear_magnitude_N - target < 0.9 * (size - target)
+        better = trial_knee.shear_magnitude_N - aim < 0.9 * (size - aim)
         better &= np.linalg.norm(trial, axis=1) <= max_force_N
         better &= trial_dist.feasible  # never trade the torque balance for shear
         keep = active[better]
@@ -205,7 +208,7 @@ def design_force(
         finished = (~better & use_newton) | (steps_left[active] <= 0)
         finished |= np.linalg.norm(force[active], axis=1) > max_force_N
         finished |= ~dist.feasible[active]
-        finished |= knee.shear_magnitude_N[active] <= target + tolerance
+        finished |= knee.shear_magnitude_N[active] <= aim + tolerance[active]
         active = active[~finished]
     shear_margin = shear_limit_N - knee.shear_magnitude_N
     force_margin = max_force_N - np.linalg.norm(force, axis=1)
@@ -345,7 +348,7 @@ def _newton_step(
     solution: MuscleSolution,
     shear: np.ndarray,
     size: np.ndarray,
-    target: float,
+    target: np.ndarray,
 ) -> np.ndarray:
     """Smallest force change that brings the linearised shear to the target, (n, 3) N.
 
