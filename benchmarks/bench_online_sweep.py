@@ -1,8 +1,10 @@
 """Benchmark: the online corrector's perturbation sweep on the demo program and the quick design
 (issue 18).
 
-For the standard 175 cm / 70 kg male, two programs: the demo's (``rehabplan demo``: default
-settings, CMA-ES, ``DEMO_SEED``) and the quick GA design of ``tests/test_online.py`` (seed 2).
+For the standard 175 cm / 70 kg male, three programs: the demo's (``rehabplan demo``: default
+settings, CMA-ES, ``DEMO_SEED``), the quick GA design of ``tests/test_online.py`` (seed 2), and
+the demo's settings with the design's margin against the patient's torque
+(``[robot] torque_margin_N_m`` = :data:`TORQUE_MARGIN_N_M`, :mod:`rehabplan.robot.torque_margin`).
 Each runs every perturbation scenario (``knee_extensor_spasm``, ``sudden_flexion``,
 ``voluntary_push``) for each seed on the simulated patient
 (:func:`rehabplan.online.sweep.perturbation_sweep`, the function the seed-sweep test uses),
@@ -15,15 +17,16 @@ variability (``torque_deviation_N_m = 0``).
 
 Also every fault scenario over the same seeds (issue 18, item 4: each ends held at rest with
 a constant force, the simulated leg's shear during the hold within the limit + 2 N), and the
-cost of ``[robot] online_margin_N`` (2 N): each program's plan re-evaluated (its force
-redesigned) with the margin at 0, E and η against the program's own.
+cost of ``[robot] online_margin_N`` (2 N), and of ``torque_margin_N_m`` where it is on: each
+program's plan re-evaluated (its force redesigned) with the margin at 0, E and η against the
+program's own.
 
-Usage: ``python benchmarks/bench_online_sweep.py [SEEDS] [--muscle-noise N_M] [--designs DIR]``
-(default 10: seeds 0–9, and the simulated patient's default muscle noise; ``DIR/demo`` and
-``DIR/quick``, design folders of the same programs, are reused instead of designing them).
-The two programs run in two processes.  Writes
-``benchmarks/results/online_sweep.md`` (with the default noise; prints only otherwise) and
-prints it.  CPU time per program is
+Usage: ``python benchmarks/bench_online_sweep.py [SEEDS] [--muscle-noise N_M] [--designs DIR]
+[--programs KEYS]`` (default 10: seeds 0–9, the simulated patient's default muscle noise and
+every program; ``DIR/demo``, ``DIR/quick`` and ``DIR/demo_torque``, design folders of the same
+programs, are reused instead of designing them).  The programs run in one process each.
+Writes ``benchmarks/results/online_sweep.md`` (``online_sweep_<keys>.md`` for a subset of the
+programs; with the default noise, prints only otherwise) and prints it.  CPU time per program is
 ``time.process_time``; the machine is shared, so wall-clock figures are pessimistic.
 """
 
@@ -77,10 +80,13 @@ QUICK = {
 OUT = Path(__file__).parent / "results" / "online_sweep.md"
 
 
-def margin_cost(program: DesignedProgram) -> tuple[float, float, float, float]:
-    """E (N·s) and η of the program's plan with the online margin at 0 and as designed."""
+def margin_cost(
+    program: DesignedProgram, margin: str = "online_margin_N"
+) -> tuple[float, float, float, float]:
+    """E (N·s) and η of the program's plan with the ``[robot]`` margin ``margin`` at 0 and as
+    designed."""
     s = program.settings
-    zero = s.model_copy(update={"robot": s.robot.model_copy(update={"online_margin_N": 0.0})})
+    zero = s.model_copy(update={"robot": s.robot.model_copy(update={margin: 0.0})})
     without = evaluate_plans([program.designed.plan], program.model, zero)[0]
     if not isinstance(without, Evaluation):
         raise RuntimeError(f"the plan is rejected without the online margin: {without}")
@@ -165,9 +171,14 @@ BASELINE = OnlineSettings(torque_deviation_N_m=0.0)
 variability (the pause's certificate of the leg's state and the aim's smoothing kept)."""
 BASELINE_LABEL = "no torque margin"
 
+TORQUE_MARGIN_N_M = 0.3
+"""``[robot] torque_margin_N_m`` of the third program: the demo's settings with the design's
+margin against the patient's torque (one standard deviation of the simulated muscle noise)."""
+
 PROGRAMS = {
     "demo": f"demo (CMA-ES, seed {DEMO_SEED})",
     "quick": "quick GA (seed 2)",
+    "demo_torque": f"demo (CMA-ES, seed {DEMO_SEED}), design torque margin {TORQUE_MARGIN_N_M:g} N·m",
 }
 """Each program's key (its folder under ``--designs``) and label."""
 
@@ -179,6 +190,9 @@ def _program(key: str, designs: Path | None) -> DesignedProgram:
         return rp.load_design(designs / key)
     if key == "demo":
         return design(PATIENT, Settings(), seed=DEMO_SEED)
+    if key == "demo_torque":
+        robot = {"torque_margin_N_m": TORQUE_MARGIN_N_M}
+        return design(PATIENT, settings_from_dict({"robot": robot}), seed=DEMO_SEED)
     return design(PATIENT, settings_from_dict(QUICK), optimizer="ga", seed=2)
 
 
@@ -209,6 +223,13 @@ def _sweep_program(
         f"| {label} | {program.designed.cycle.period:.2f} | {e0:.4g} | {e2:.4g} | {100 * (e2 / e0 - 1):+.1f} % "
         f"| {100 * eta0:.2f} % | {100 * eta2:.2f} % | {cpu:.0f} | {base_cpu:.0f} |"
     )
+    if program.settings.robot.torque_margin_N_m > 0.0:
+        e0, eta0, e2, eta2 = margin_cost(program, "torque_margin_N_m")
+        cost += (
+            f"\n| {label}: `torque_margin_N_m` 0 → {program.settings.robot.torque_margin_N_m:g} "
+            f"N·m instead | {program.designed.cycle.period:.2f} | {e0:.4g} | {e2:.4g} "
+            f"| {100 * (e2 / e0 - 1):+.1f} % | {100 * eta0:.2f} % | {100 * eta2:.2f} % | | |"
+        )
     faults = _fault_rows(label, program, seeds, sim)
     print(label, "done", flush=True)
     return rows, misses, cost, faults
@@ -226,15 +247,25 @@ def main() -> None:
         default=None,
         help="folder with the programs' design folders demo/ and quick/ to reuse",
     )
+    parser.add_argument(
+        "--programs",
+        default=",".join(PROGRAMS),
+        help=f"comma-separated program keys (default all: {','.join(PROGRAMS)}); a subset "
+        "writes online_sweep_<keys>.md",
+    )
     args = parser.parse_args()
     seeds = range(args.seeds)
+    keys = args.programs.split(",")
+    if not set(keys) <= set(PROGRAMS):
+        parser.error(f"--programs: unknown key in {keys}; known: {list(PROGRAMS)}")
+    out = OUT if keys == list(PROGRAMS) else OUT.with_name(f"online_sweep_{'_'.join(keys)}.md")
     sim = SimulationSettings()
     if args.muscle_noise is not None:
         sim = SimulationSettings(muscle_noise_N_m=args.muscle_noise)
     total = time.perf_counter()
     # one process per program (each single-threaded)
-    with ProcessPoolExecutor(max_workers=len(PROGRAMS)) as pool:
-        futures = [pool.submit(_sweep_program, key, seeds, sim, args.designs) for key in PROGRAMS]
+    with ProcessPoolExecutor(max_workers=len(keys)) as pool:
+        futures = [pool.submit(_sweep_program, key, seeds, sim, args.designs) for key in keys]
         parts = [future.result() for future in futures]
     rows = [row for part in parts for row in part[0]]
     misses = [miss for part in parts for miss in part[1]]
@@ -267,8 +298,9 @@ def main() -> None:
             "",
             *misses,
             *([""] if misses else []),
-            "Cost of `[robot] online_margin_N` = 2 N: each program's plan re-evaluated (force "
-            "redesigned) with the margin at 0 (baseline) and as designed.",
+            "Cost of `[robot] online_margin_N` = 2 N (and, in the rows that say so, of "
+            "`torque_margin_N_m`): each program's plan re-evaluated (force redesigned) with the "
+            "margin at 0 (baseline) and as designed.",
             "",
             "| program | period (s) | E, margin 0 (N·s) | E, margin 2 N (N·s) | ΔE | η, margin 0 | η, margin 2 N | sweep CPU (s) | baseline sweep CPU (s) |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -283,12 +315,12 @@ def main() -> None:
             *faults,
             "",
             f"Total wall time {time.perf_counter() - total:.0f} s (designs included unless reused), "
-            "the two programs in parallel.",
+            "the programs in parallel.",
             "",
         ]
     )
     if args.muscle_noise is None:
-        OUT.write_text(text)
+        out.write_text(text)
     else:
         print(f"(muscle noise {sim.muscle_noise_N_m:g} N·m, not written)")
     print(text)
