@@ -20,6 +20,8 @@ solution, redesign the frames that break it with the larger of the margins so fa
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from rehabplan.model.analysis import MotionAnalysis
@@ -148,10 +150,13 @@ def design_force_with_torque_margin(
     margin : numpy.ndarray
         (N,) the torque margin at the returned design (N).
     """
-    kwargs = dict(
-        max_force_N=max_force_N, max_update_steps=max_update_steps, max_exact_steps=max_exact_steps
+    plain = partial(
+        design_force,
+        max_force_N=max_force_N,
+        max_update_steps=max_update_steps,
+        max_exact_steps=max_exact_steps,
     )
-    design = design_force(analysis, muscles, f_initial, shear_limit_N, margin_N=margin_N, **kwargs)
+    design = plain(analysis, muscles, f_initial, shear_limit_N, margin_N=margin_N)
     margin = torque_margin_N(analysis, design, muscles, dofs, radius_N_m)
     if radius_N_m <= 0.0:
         return design, margin
@@ -167,9 +172,7 @@ def design_force_with_torque_margin(
             break
         used[rows] = np.minimum(np.maximum(used[rows], margin[rows]) + TOLERANCE_N, cap)
         sub = analysis.take(rows)
-        part = design_force(
-            sub, muscles, f0[rows], shear_limit_N, margin_N=margin_N + used[rows], **kwargs
-        )
+        part = plain(sub, muscles, f0[rows], shear_limit_N, margin_N=margin_N + used[rows])
         _put_design(design, rows, part)
         margin[rows] = torque_margin_N(sub, part, muscles, dofs, radius_N_m)
     broken = design.feasible & (design.knee.shear_magnitude_N + margin > target + TOLERANCE_N)
