@@ -7,6 +7,7 @@ and every frame the design reports feasible keeps shear + margin ≤ target.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,8 +18,9 @@ import rehabplan as rp
 from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.plans import evaluate
 from rehabplan.exercise.plan import Plan
-from rehabplan.robot.force_design import design_force, shear_jacobian
+from rehabplan.robot.force_design import _shear_vector, design_force, shear_jacobian
 from rehabplan.robot.force_direction import force_direction
+from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.robot.torque_margin import (
     TOLERANCE_N,
     design_force_with_torque_margin,
@@ -81,6 +83,31 @@ def test_torque_slope_is_the_muscles_part_of_the_force_jacobian(case) -> None:
     across = np.eye(3) - np.outer(axis, axis)
     direct_part = -np.einsum("i,nik,kl,njl,j->nij", mirror, rot, across, rot, mirror)
     np.testing.assert_allclose(through_muscles + direct_part, full, atol=1e-9 * np.abs(full).max())
+
+
+def test_torque_slope_against_central_differences(case) -> None:
+    # an extra muscle torque at an exercised DOF is a change of the torques the muscles must
+    # supply with the robot's force held; compared where the active set stays the same
+    _, analysis, muscles, dofs, f0 = case
+    design = design_force(analysis, muscles, f0, 25.0, max_force_N=200.0, margin_N=2.5)
+    slope = torque_shear_slope(analysis, muscles, design.muscles, dofs)
+    h = 1e-4
+    for c, dof in enumerate(dofs):
+        shears, free = [], []
+        for sign in (1.0, -1.0):
+            torques = analysis.torques_without_force.copy()
+            torques[:, dof] += sign * h
+            moved = dataclasses.replace(analysis, torques_without_force=torques)
+            solution = solve_muscles(moved, muscles, design.f_ext)
+            shears.append(_shear_vector(moved, moved.knee_load(solution.forces, design.f_ext)))
+            free.append((solution.excitation > 0.0) & (solution.excitation < 1.0))
+        base = (design.muscles.excitation > 0.0) & (design.muscles.excitation < 1.0)
+        same = np.all((free[0] == base) & (free[1] == base), axis=1)
+        assert same.sum() >= analysis.n_frames // 2
+        numeric = (shears[0] - shears[1]) / (2.0 * h)
+        np.testing.assert_allclose(
+            numeric[same], slope[same, :, c], atol=1e-4 * max(1.0, np.abs(slope).max())
+        )
 
 
 def test_margin_is_non_negative_and_linear_in_the_radius(case) -> None:
