@@ -23,11 +23,12 @@ program's own.
 
 Usage: ``python benchmarks/bench_online_sweep.py [SEEDS] [--muscle-noise N_M] [--designs DIR]
 [--programs KEYS]`` (default 10: seeds 0–9, the simulated patient's default muscle noise and
-every program; ``DIR/demo``, ``DIR/quick`` and ``DIR/demo_torque``, design folders of the same
-programs, are reused instead of designing them).  The programs run in one process each.
-Writes ``benchmarks/results/online_sweep.md`` (``online_sweep_<keys>.md`` for a subset of the
-programs; with the default noise, prints only otherwise) and prints it.  CPU time per program is
-``time.process_time``; the machine is shared, so wall-clock figures are pessimistic.
+the programs ``demo`` and ``quick``; ``DIR/demo``, ``DIR/quick`` and ``DIR/demo_torque``,
+design folders of the same programs, are reused instead of designing them).  The programs run
+in one process each.  Writes ``benchmarks/results/online_sweep.md`` (``online_sweep_<keys>.md``
+for other programs, e.g. ``--programs demo_torque``; with the default noise, prints only
+otherwise) and prints it.  CPU time per program is ``time.process_time``; the machine is
+shared, so wall-clock figures are pessimistic.
 """
 
 from __future__ import annotations
@@ -182,6 +183,9 @@ PROGRAMS = {
 }
 """Each program's key (its folder under ``--designs``) and label."""
 
+DEFAULT_PROGRAMS = ("demo", "quick")
+"""The programs swept by default (``demo_torque`` on request: its margin is off by default)."""
+
 
 def _program(key: str, designs: Path | None) -> DesignedProgram:
     """The program ``key``: read from ``designs/key`` if that folder holds a design (e.g. from
@@ -249,16 +253,20 @@ def main() -> None:
     )
     parser.add_argument(
         "--programs",
-        default=",".join(PROGRAMS),
-        help=f"comma-separated program keys (default all: {','.join(PROGRAMS)}); a subset "
-        "writes online_sweep_<keys>.md",
+        default=",".join(DEFAULT_PROGRAMS),
+        help=f"comma-separated program keys of {','.join(PROGRAMS)} (default "
+        f"{','.join(DEFAULT_PROGRAMS)}); others write online_sweep_<keys>.md",
     )
     args = parser.parse_args()
     seeds = range(args.seeds)
     keys = args.programs.split(",")
     if not set(keys) <= set(PROGRAMS):
         parser.error(f"--programs: unknown key in {keys}; known: {list(PROGRAMS)}")
-    out = OUT if keys == list(PROGRAMS) else OUT.with_name(f"online_sweep_{'_'.join(keys)}.md")
+    out = (
+        OUT
+        if keys == list(DEFAULT_PROGRAMS)
+        else OUT.with_name(f"online_sweep_{'_'.join(keys)}.md")
+    )
     sim = SimulationSettings()
     if args.muscle_noise is not None:
         sim = SimulationSettings(muscle_noise_N_m=args.muscle_noise)
