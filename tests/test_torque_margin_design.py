@@ -154,3 +154,16 @@ def test_feasible_frames_keep_shear_plus_margin_below_the_target(case) -> None:
 
 def test_settings_default_is_off() -> None:
     assert Settings().robot.torque_margin_N_m == 0.0
+
+
+def test_the_setting_reaches_the_plans_force_design(standard_model: rp.LegModel, case) -> None:
+    # evaluate() with [robot] torque_margin_N_m designs the plan's force with the margin
+    _, analysis, muscles, dofs, _ = case
+    settings = settings_from_dict(QUICK | {"robot": {"torque_margin_N_m": 0.5}})
+    design = evaluate(PLAN, standard_model, settings).design
+    margin = torque_margin_N(analysis, design, muscles, dofs, 0.5)
+    target = 25.0 - settings.robot.shear_margin_N - settings.robot.online_margin_N
+    alone, _ = _design(case, 0.5)
+    np.testing.assert_array_equal(design.f_ext, alone.f_ext)
+    kept = design.feasible
+    assert np.all(design.knee.shear_magnitude_N[kept] + margin[kept] <= target + TOLERANCE_N)
