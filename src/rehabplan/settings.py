@@ -183,7 +183,8 @@ class RobotSettings(Record):
     torque_margin_N_m: Finite = Field(0.0, ge=0.0, le=20.0)
     """Extra muscle torque of the patient at the exercised DOFs (Euclidean norm, N·m) that the
     designed force is robust to at first order: each frame aims at that target minus the
-    shear's rise under the worst such torque (:mod:`rehabplan.robot.torque_margin`); 0 is off."""
+    shear's rise under the worst such torque (:mod:`rehabplan.robot.torque_margin`); 0 is off
+    (0.3 N·m measured on the demo and not adopted, docs/method.md §17)."""
     max_update_steps: int = Field(10, ge=1, le=1000)
     """Eq. 7 update steps before the exact fallback takes over."""
     max_exact_steps: int = Field(10, ge=1, le=1000)
