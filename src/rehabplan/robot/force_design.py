@@ -233,7 +233,10 @@ NEWTON_MAX_STEP_N = 50.0
 
 
 def shear_jacobian(
-    analysis: MotionAnalysis, muscles: MuscleModel, solution: MuscleSolution
+    analysis: MotionAnalysis,
+    muscles: MuscleModel,
+    solution: MuscleSolution,
+    foot_jacobian: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N, 3, 3) derivative of the knee shear vector (pelvis frame, as ``_shear_vector``) with
     respect to the robot force (pelvis frame), muscles' response included (N/N).
@@ -244,8 +247,12 @@ def shear_jacobian(
     ``(B_F W B_F^T) dlam = dtau``, ``W`` the inverse cost curvatures ``1 / phi_g''(a_g)``; the
     torques respond to the force as ``dtau/dF = -J^T`` (foot Jacobian).  Exact where the active
     set does not change (no group at the edge of switching), and free of probe solves.
-    Computed frame by frame in a compiled kernel (:func:`_shear_jacobian_kernel`).
+    Computed frame by frame in a compiled kernel (:func:`_shear_jacobian_kernel`), linear in
+    the torque change ``-J^T diag(mirror)``: ``foot_jacobian`` (N, 3, 7) replaces the motion's
+    (``None``: the motion's own), e.g. to differentiate with respect to other torque changes.
     """
+    if foot_jacobian is None:
+        foot_jacobian = analysis.foot_jacobian
     m = analysis.moment_arms.shape[2]
     arms, f_min, f_max, pcsa, groups = muscles.problem(analysis)
     index = np.arange(arms.shape[2]) if groups is None else np.asarray(groups)
@@ -256,7 +263,7 @@ def shear_jacobian(
         np.ascontiguousarray(pcsa, dtype=float),
         np.ascontiguousarray(index, dtype=np.intp),
         np.ascontiguousarray(solution.excitation, dtype=float),
-        np.ascontiguousarray(analysis.foot_jacobian, dtype=float),
+        np.ascontiguousarray(foot_jacobian, dtype=float),
         np.ascontiguousarray(analysis.mirror, dtype=float),
         np.ascontiguousarray(analysis.knee_pull, dtype=float),
         np.ascontiguousarray(analysis.tibia_rotation, dtype=float),

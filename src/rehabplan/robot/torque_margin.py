@@ -30,9 +30,9 @@ from rehabplan.robot.force_design import (
     Method,
     _put_knee,
     _put_solution,
-    _shear_jacobian_kernel,
     _shear_vector,
     design_force,
+    shear_jacobian,
 )
 from rehabplan.robot.muscle_solve import MuscleModel, MuscleSolution
 
@@ -58,9 +58,6 @@ def torque_shear_slope(
     """
     dofs = np.asarray(dofs, dtype=np.intp)
     n, _, n_dof = analysis.foot_jacobian.shape
-    m = analysis.moment_arms.shape[2]
-    arms, f_min, f_max, pcsa, groups = muscles.problem(analysis)
-    index = np.arange(arms.shape[2]) if groups is None else np.asarray(groups)
     mirror = np.asarray(analysis.mirror, dtype=float)
     rot = analysis.tibia_rotation
     axis = np.asarray(analysis.compression_axis, dtype=float)
@@ -73,20 +70,7 @@ def torque_shear_slope(
         fake = np.zeros((n, 3, n_dof))
         # the kernel's torque change is −Jᵀ diag(mirror): column c a unit torque at chunk[c]
         fake[:, np.arange(chunk.size), chunk] = -mirror[: chunk.size]
-        jac = _shear_jacobian_kernel(
-            np.ascontiguousarray(arms, dtype=float),
-            np.ascontiguousarray(f_min, dtype=float),
-            np.ascontiguousarray(f_max, dtype=float),
-            np.ascontiguousarray(pcsa, dtype=float),
-            np.ascontiguousarray(index, dtype=np.intp),
-            np.ascontiguousarray(solution.excitation, dtype=float),
-            fake,
-            mirror,
-            np.ascontiguousarray(analysis.knee_pull, dtype=float),
-            np.ascontiguousarray(rot, dtype=float),
-            axis,
-            m,
-        )
+        jac = shear_jacobian(analysis, muscles, solution, foot_jacobian=fake)
         out[:, :, start : start + chunk.size] = (jac - direct)[:, :, : chunk.size]
     return out
 
