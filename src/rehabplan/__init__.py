@@ -16,6 +16,10 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from rehabplan.kernel_cache import use_versioned_cache
+
+use_versioned_cache()  # before any kernel module is imported: no stale compiled code
+
 from rehabplan.config import Patient, Sex, Side
 from rehabplan.errors import ConfigError, InfeasibleError, ModelError, RehabPlanError, SafetyError
 from rehabplan.model import LegModel, build_model
