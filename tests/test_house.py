@@ -32,7 +32,7 @@ OTHER_SEVENS = {
     "report/figures.py": 1,  # figure 3's number of instants
     "robot/program.py": 4,  # columns 4:7 and 7:10 of the robot program's table
     "search/coding.py": 1,  # the paper's 7-bit coding
-    "settings.py": 1,  # the paper's 7 bits per parameter
+    "settings.py": 2,  # the paper's 7 bits per parameter; 7 angles about z in the motion scan
 }
 """Integer literals 7 in src/ that are not the number of DOFs, per file."""
 

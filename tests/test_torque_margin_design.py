@@ -18,7 +18,7 @@ import rehabplan as rp
 from rehabplan.evaluation.context import Context
 from rehabplan.evaluation.plans import evaluate
 from rehabplan.exercise.plan import Plan
-from rehabplan.robot.force_design import _shear_vector, design_force, shear_jacobian
+from rehabplan.robot.force_design import design_force, shear_jacobian, shear_vector
 from rehabplan.robot.force_direction import force_direction
 from rehabplan.robot.muscle_solve import solve_muscles
 from rehabplan.robot.torque_margin import (
@@ -99,7 +99,7 @@ def test_torque_slope_against_central_differences(case) -> None:
             torques[:, dof] += sign * h
             moved = dataclasses.replace(analysis, torques_without_force=torques)
             solution = solve_muscles(moved, muscles, design.f_ext)
-            shears.append(_shear_vector(moved, moved.knee_load(solution.forces, design.f_ext)))
+            shears.append(shear_vector(moved, moved.knee_load(solution.forces, design.f_ext)))
             free.append((solution.excitation > 0.0) & (solution.excitation < 1.0))
         base = (design.muscles.excitation > 0.0) & (design.muscles.excitation < 1.0)
         same = np.all((free[0] == base) & (free[1] == base), axis=1)

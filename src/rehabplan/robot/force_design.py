@@ -99,7 +99,7 @@ class ForceDesign:
         )
 
 
-def _shear_vector(analysis: MotionAnalysis, knee: KneeLoad) -> np.ndarray:
+def shear_vector(analysis: MotionAnalysis, knee: KneeLoad) -> np.ndarray:
     """(N, 3) shear part of the reaction on the tibia, pelvis frame."""
     axis = knee.axis
     shear_tibia = knee.force_N - (knee.force_N @ axis)[:, None] * axis
@@ -166,7 +166,7 @@ def design_force(
         aim = target[active]
         sub = analysis.take(active)
         sub_knee = _take_knee(knee, active)
-        shear, size = _shear_vector(sub, sub_knee), sub_knee.shear_magnitude_N
+        shear, size = shear_vector(sub, sub_knee), sub_knee.shear_magnitude_N
         use_newton = newton[active] | (steps_left[active] <= max_exact_steps)
         step = np.zeros((active.size, 3))
         eq7 = ~use_newton
@@ -197,8 +197,8 @@ def design_force(
         better &= trial_dist.feasible  # never trade the torque balance for shear
         keep = active[better]
         force[keep] = trial[better]
-        _put_solution(dist, keep, trial_dist, better)
-        _put_knee(knee, keep, trial_knee, better)
+        put_solution_rows(dist, keep, trial_dist, better)
+        put_knee_rows(knee, keep, trial_knee, better)
         method[keep] = np.where(use_newton[better], Method.EXACT, Method.EQ7)
         iterations[active] += 1
         steps_left[active] -= 1
@@ -238,7 +238,7 @@ def shear_jacobian(
     solution: MuscleSolution,
     foot_jacobian: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N, 3, 3) derivative of the knee shear vector (pelvis frame, as ``_shear_vector``) with
+    """(N, 3, 3) derivative of the knee shear vector (pelvis frame, as ``shear_vector``) with
     respect to the robot force (pelvis frame), muscles' response included (N/N).
 
     The muscle solution's sensitivity comes from implicit differentiation of the static
@@ -385,14 +385,14 @@ def _take_knee(knee: KneeLoad, rows: slice | np.ndarray) -> KneeLoad:
     )
 
 
-def _put_knee(knee: KneeLoad, rows: np.ndarray, part: KneeLoad, chosen: np.ndarray) -> None:
+def put_knee_rows(knee: KneeLoad, rows: np.ndarray, part: KneeLoad, chosen: np.ndarray) -> None:
     """Write ``part``'s rows ``chosen`` into ``knee``'s rows ``rows``, in place (the arrays are
     the design's own)."""
     for name in ("force_N", "compression_N", "shear_N", "shear_magnitude_N"):
         getattr(knee, name)[rows] = getattr(part, name)[chosen]
 
 
-def _put_solution(
+def put_solution_rows(
     solution: MuscleSolution, rows: np.ndarray, part: MuscleSolution, chosen: np.ndarray
 ) -> None:
     """Write ``part``'s rows ``chosen`` into ``solution``'s rows ``rows``, in place (the arrays

@@ -28,11 +28,11 @@ from rehabplan.model.analysis import MotionAnalysis
 from rehabplan.robot.force_design import (
     ForceDesign,
     Method,
-    _put_knee,
-    _put_solution,
-    _shear_vector,
     design_force,
+    put_knee_rows,
+    put_solution_rows,
     shear_jacobian,
+    shear_vector,
 )
 from rehabplan.robot.muscle_solve import MuscleModel, MuscleSolution
 
@@ -88,7 +88,7 @@ def torque_margin_N(
     n = analysis.n_frames
     if radius_N_m <= 0.0:
         return np.zeros(n)
-    shear = _shear_vector(analysis, design.knee)
+    shear = shear_vector(analysis, design.knee)
     size = np.linalg.norm(shear, axis=1)
     unit = shear / np.where(size > 0.0, size, 1.0)[:, None]
     gradient = np.einsum(
@@ -169,7 +169,7 @@ def _put_design(design: ForceDesign, rows: np.ndarray, part: ForceDesign) -> Non
     """Write ``part`` (the frames ``rows`` redesigned) into ``design``'s rows, in place (the
     arrays are the design's own)."""
     everything = np.ones(rows.size, dtype=bool)
-    _put_solution(design.muscles, rows, part.muscles, everything)
-    _put_knee(design.knee, rows, part.knee, everything)
+    put_solution_rows(design.muscles, rows, part.muscles, everything)
+    put_knee_rows(design.knee, rows, part.knee, everything)
     for name in ("f_ext", "iterations", "method", "shear_margin_N", "force_margin_N", "feasible"):
         getattr(design, name)[rows] = getattr(part, name)
