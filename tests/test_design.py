@@ -239,6 +239,7 @@ def test_cmaes_design_is_reproducible_and_records_its_polish(seed: int) -> None:
     assert polish["kept"] or search["rate_certificate"]["passed"]
     assert polish["kept"] == (polish["kept_stage"] is not None)
     assert polish["method"].startswith("compass+cobyqa+compass") and polish["evaluations"] > 0
+    assert polish["method"].endswith("then the motion stage")  # on here, off by default
     assert 1 <= len(polish["restarts"]) <= 2  # cmaes.force_restarts
     # the motion stage: one pass (cmaes.motion_scan_rounds), its polished levels never above
     # the program's polished E, the pass's gain the one the verdict reads

@@ -685,7 +685,8 @@ def _polished(
     polished = distinct[-1][2] if distinct else unpolished
     restart_gain = restarts[-1]["gain"] if restarts else None
     record = {
-        "method": "compass+cobyqa+compass, restarted over the initial force, then the motion stage",
+        "method": "compass+cobyqa+compass, restarted over the initial force"
+        + (", then the motion stage" if cm.motion_scan_levels else ""),
         "E_unpolished": unpolished,
         "E_polished": polished,
         "evaluations": total,
